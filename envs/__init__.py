@@ -1,0 +1,39 @@
+"""Environments for domcur-jax and their registry.
+
+``envs.make(name, **overrides)`` builds one by name; overrides replace fields of the
+environment's configuration dataclass. Modules are imported lazily so that the pure-JAX
+``spots`` environment does not pull in MuJoCo.
+"""
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from envs.base import Env, EnvState
+
+# name -> (module, class); modules are imported on first use.
+_REGISTRY: dict[str, tuple[str, str]] = {
+    "spots": ("envs.spots", "SpotsAndHoneypots"),
+}
+
+
+def register(name: str, module: str, class_name: str) -> None:
+    """Add an environment to the registry (for user-defined environments)."""
+    _REGISTRY[name] = (module, class_name)
+
+
+def names() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def make(name: str, **overrides: Any) -> Env:
+    """Build the environment ``name``; unknown names or options raise ValueError."""
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown environment {name!r}; allowed: {', '.join(names())}")
+    module, class_name = _REGISTRY[name]
+    env_class = getattr(importlib.import_module(module), class_name)
+    env = env_class()
+    return env.replace(**overrides) if overrides else env
+
+
+__all__ = ["Env", "EnvState", "make", "names", "register"]
