@@ -1,0 +1,210 @@
+"""Pure-JAX PPO: Gaussian policy, value network, GAE, clipped surrogate, update loop.
+
+The policy acts in units of the environment's ``action_limit`` (a = action_limit * u,
+u ~ N(mu(x), sigma)); log-probabilities are of u. The clip coefficient is an argument
+of the update, not a constant, because the curriculum ramps it from 0 (DESIGN.md §7).
+With clip = 0 the policy is frozen exactly (its surrogate term is switched off; the
+caller scales the entropy bonus with the ramp too) while the value network still trains.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from domcur_jax.networks import MLP
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    hidden: Sequence[int] = (64, 64)
+    learning_rate: float = 3e-4
+    epochs: int = 4
+    minibatches: int = 4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip: float = 0.2  # final clip coefficient, reached after the ramp
+    value_coef: float = 0.5
+    entropy_coef: float = 0.0
+    max_grad_norm: float = 0.5
+    init_std: float = 0.5  # initial policy std, in units of the env's action_limit
+
+
+@struct.dataclass
+class PPOParams:
+    policy: dict
+    value: dict
+    log_std: jax.Array
+
+
+@struct.dataclass
+class PPOBatch:
+    """Flat batch of N transitions for one update."""
+
+    inputs: jax.Array  # (N, input_size) normalised policy/value inputs
+    actions: jax.Array  # (N, action_size) sampled u (unscaled, unclipped)
+    log_probs: jax.Array  # (N,) log pi_old(u | x)
+    advantages: jax.Array  # (N,)
+    returns: jax.Array  # (N,) value targets
+    weights: jax.Array  # (N,) 1 for usable transitions, 0 for masked ones
+
+
+def _policy_net(config: PPOConfig, action_size: int) -> MLP:
+    return MLP(tuple(config.hidden), action_size, activation=nn.tanh, output_scale=0.01)
+
+
+def _value_net(config: PPOConfig) -> MLP:
+    return MLP(tuple(config.hidden), 1, activation=nn.tanh)
+
+
+def init_params(key: jax.Array, config: PPOConfig, input_size: int, action_size: int) -> PPOParams:
+    k_pi, k_v = jax.random.split(key)
+    x = jnp.zeros(input_size)
+    return PPOParams(
+        policy=_policy_net(config, action_size).init(k_pi, x),
+        value=_value_net(config).init(k_v, x),
+        log_std=jnp.full(action_size, jnp.log(config.init_std)),
+    )
+
+
+def make_optimizer(config: PPOConfig) -> optax.GradientTransformation:
+    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.learning_rate))
+
+
+def policy_mean(params: PPOParams, config: PPOConfig, x: jax.Array) -> jax.Array:
+    return _policy_net(config, params.log_std.shape[-1]).apply(params.policy, x)
+
+
+def value(params: PPOParams, config: PPOConfig, x: jax.Array) -> jax.Array:
+    return _value_net(config).apply(params.value, x)[..., 0]
+
+
+def gaussian_log_prob(mean: jax.Array, log_std: jax.Array, u: jax.Array) -> jax.Array:
+    z = (u - mean) * jnp.exp(-log_std)
+    return jnp.sum(-0.5 * z**2 - log_std - 0.5 * jnp.log(2 * jnp.pi), axis=-1)
+
+
+def gaussian_entropy(log_std: jax.Array) -> jax.Array:
+    return jnp.sum(log_std + 0.5 * jnp.log(2 * jnp.pi * jnp.e), axis=-1)
+
+
+def sample_action(
+    params: PPOParams, config: PPOConfig, x: jax.Array, key: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """(u, log pi(u | x)) for a batch of inputs x."""
+    mean = policy_mean(params, config, x)
+    u = mean + jnp.exp(params.log_std) * jax.random.normal(key, mean.shape)
+    return u, gaussian_log_prob(mean, params.log_std, u)
+
+
+def gae(
+    rewards: jax.Array, values: jax.Array, terminal: jax.Array, gamma: float, lam: float
+) -> tuple[jax.Array, jax.Array]:
+    """Generalised advantage estimation along axis 0.
+
+    rewards (T, ...), values (T+1, ...) with the bootstrap value last, terminal (T, ...)
+    True where the episode ends after step t (no bootstrap). Returns (advantages, returns).
+    """
+    not_terminal = 1.0 - terminal.astype(rewards.dtype)
+    deltas = rewards + gamma * values[1:] * not_terminal - values[:-1]
+
+    def backward(carry: jax.Array, xs: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
+        delta, nt = xs
+        advantage = delta + gamma * lam * nt * carry
+        return advantage, advantage
+
+    _, advantages = jax.lax.scan(
+        backward, jnp.zeros_like(rewards[0]), (deltas, not_terminal), reverse=True
+    )
+    return advantages, advantages + values[:-1]
+
+
+def _weighted_mean(x: jax.Array, w: jax.Array) -> jax.Array:
+    return jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1.0)
+
+
+def clipped_surrogate_loss(
+    log_probs: jax.Array,
+    old_log_probs: jax.Array,
+    advantages: jax.Array,
+    clip: jax.Array | float,
+    weights: jax.Array | None = None,
+) -> jax.Array:
+    """-E[min(rho A, clip(rho, 1-c, 1+c) A)], ties resolved to the clipped branch."""
+    ratio = jnp.exp(log_probs - old_log_probs)
+    unclipped = ratio * advantages
+    clipped = jnp.clip(ratio, 1.0 - clip, 1.0 + clip) * advantages
+    objective = jnp.where(unclipped < clipped, unclipped, clipped)
+    w = jnp.ones_like(objective) if weights is None else weights
+    return -_weighted_mean(objective, w)
+
+
+def _loss(
+    params: PPOParams, config: PPOConfig, batch: PPOBatch, clip: jax.Array, entropy_scale: jax.Array
+) -> tuple[jax.Array, dict]:
+    w = batch.weights
+    adv_mean = _weighted_mean(batch.advantages, w)
+    adv_std = jnp.sqrt(_weighted_mean((batch.advantages - adv_mean) ** 2, w) + 1e-8)
+    advantages = (batch.advantages - adv_mean) / adv_std
+    mean = policy_mean(params, config, batch.inputs)
+    log_probs = gaussian_log_prob(mean, params.log_std, batch.actions)
+    policy_loss = clipped_surrogate_loss(log_probs, batch.log_probs, advantages, clip, w)
+    value_loss = 0.5 * _weighted_mean((value(params, config, batch.inputs) - batch.returns) ** 2, w)
+    entropy = gaussian_entropy(params.log_std)
+    # clip = 0 (the warm-up) freezes the policy exactly: the surrogate's gradient would
+    # otherwise depend on float rounding of ratios around 1.
+    policy_active = (clip > 0).astype(policy_loss.dtype)
+    total = (
+        policy_active * policy_loss
+        + config.value_coef * value_loss
+        - entropy_scale * config.entropy_coef * entropy
+    )
+    approx_kl = _weighted_mean(batch.log_probs - log_probs, w)
+    return total, {
+        "policy_loss": policy_loss,
+        "value_loss": value_loss,
+        "entropy": entropy,
+        "approx_kl": approx_kl,
+    }
+
+
+def update(
+    params: PPOParams,
+    opt_state: optax.OptState,
+    batch: PPOBatch,
+    key: jax.Array,
+    config: PPOConfig,
+    optimizer: optax.GradientTransformation,
+    clip: jax.Array | float,
+    entropy_scale: jax.Array | float = 1.0,
+) -> tuple[PPOParams, optax.OptState, dict]:
+    """``config.epochs`` passes over ``batch`` in ``config.minibatches`` shuffled minibatches.
+
+    N must be divisible by ``config.minibatches`` (checked when the config is built).
+    """
+    n = batch.weights.shape[0]
+    size = n // config.minibatches
+    clip = jnp.asarray(clip)
+    entropy_scale = jnp.asarray(entropy_scale)
+    grad_fn = jax.value_and_grad(_loss, has_aux=True)
+
+    def minibatch_step(carry, indices):
+        params, opt_state = carry
+        mb = jax.tree.map(lambda x: x[indices], batch)
+        (_, info), grads = grad_fn(params, config, mb, clip, entropy_scale)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return (optax.apply_updates(params, updates), opt_state), info
+
+    def epoch(carry, epoch_key):
+        order = jax.random.permutation(epoch_key, n)[: size * config.minibatches]
+        return jax.lax.scan(minibatch_step, carry, order.reshape(config.minibatches, size))
+
+    (params, opt_state), infos = jax.lax.scan(
+        epoch, (params, opt_state), jax.random.split(key, config.epochs)
+    )
+    return params, opt_state, jax.tree.map(jnp.mean, infos)

@@ -1,0 +1,423 @@
+"""The fused training iteration: Algorithm 1 of the paper for ``num_envs`` episodes at once.
+
+``make_train(env, config) -> (init_fn, train_step)``. One ``train_step(ts)`` call
+
+1. samples xi for every episode, resets the environments and sets beliefs to the prior;
+2. scans the episode: sample a ~ pi(a|s); step; eps_pre with phi_t; phi_{t+1} = U(phi_t,
+   s, a, s'); eps_post with phi_{t+1};
+3. turns the errors into rewards (``domcur_jax.rewards``) and updates the policy with
+   PPO (clip coefficient 0 during the model warm-up, then ramped);
+4. pushes the episodes into the model's replay buffer and makes ``model_epochs`` passes
+   of model updates on episodes sampled from it (paper Eq. 6).
+
+Both functions are pure and jitted; ``jax.vmap(train_step)`` runs independent seeds.
+Episodes whose state turns non-finite are masked out of PPO, the statistics and the
+buffer, and counted in ``metrics["nonfinite_episodes"]`` (DESIGN.md §10).
+
+Choices where the paper is silent: the episode end is terminal for GAE (the belief
+resets, so information gain is bounded by the episode); rewards are divided by a
+running std of the discounted return; the policy sees the normalised state (or state
+and belief with ``policy_input="state_belief"``); one model *pass* is
+ceil(num_envs / 2 / model.batch_pairs) gradient steps, i.e. as many episodes as were
+just collected; xi is sampled once per *pair* of episodes (env i and env i + num_envs/2),
+so that the model can be trained with context and targets from different episodes of
+the same xi (``domcur_jax.bkf``); each episode's xi is still a draw from p(xi); the non-learned ``random`` collector still trains the model (so its
+model loss can be compared) but has no policy update.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from domcur_jax import batching, bkf, ppo, rewards
+from domcur_jax.buffer import EpisodeBuffer, device_memory_bytes, episode_bytes, fit_capacity
+from domcur_jax.normalizer import RunningStats
+
+METHODS = ("domain_curiosity", "curiosity", "random")
+POLICY_INPUTS = ("state", "state_belief")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    latent_size: int = 8
+    hidden: tuple[int, ...] = (128, 128)
+    min_noise: float = 1e-3
+    process_noise: float = 0.0
+    learning_rate: float = 1e-3
+    max_grad_norm: float = 1.0
+    batch_pairs: int = 32  # pairs of same-xi episodes per model gradient step
+    num_beliefs: int = 128  # beliefs phi_t scored per pair (subsampled t; all if >= T+1)
+    num_targets: int = 128  # target transitions per belief (subsampled n; all if >= T)
+    belief_l2: float = 1e-3  # beta
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    method: str = "domain_curiosity"
+    num_envs: int = 256
+    ppo: ppo.PPOConfig = ppo.PPOConfig()
+    model: ModelConfig = ModelConfig()
+    curiosity_lambda: float = 1e4  # lambda of the domain-curiosity / curiosity term
+    control_cost_coef: float = 1e-3  # c
+    contact_cost_coef: float = 1.0  # c_f
+    model_warmup: int = 20  # iterations with only model updates (clip = 0)
+    clip_ramp: int = 50  # iterations over which the clip goes from 0 to ppo.clip
+    model_epochs: int = 4
+    buffer_episodes: int = 25_000
+    random_action_std: float = 10.0  # the random collector's sigma, in env action units
+    policy_input: str = "state"
+    env_batching: str = "auto"
+    env_batching_chunk: int = 8
+    reward_normalization: bool = True
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"unknown method {self.method!r}; allowed: {', '.join(METHODS)}")
+        if self.policy_input not in POLICY_INPUTS:
+            raise ValueError(
+                f"unknown policy_input {self.policy_input!r}; allowed: {', '.join(POLICY_INPUTS)}"
+            )
+        if self.env_batching not in batching.BATCHING_MODES:
+            raise ValueError(
+                f"unknown env_batching {self.env_batching!r}; allowed: {', '.join(batching.BATCHING_MODES)}"
+            )
+        positive = {
+            "num_envs": self.num_envs,
+            "model_epochs": self.model_epochs,
+            "buffer_episodes": self.buffer_episodes,
+            "env_batching_chunk": self.env_batching_chunk,
+            "ppo.epochs": self.ppo.epochs,
+            "ppo.minibatches": self.ppo.minibatches,
+            "model.latent_size": self.model.latent_size,
+            "model.batch_pairs": self.model.batch_pairs,
+            "model.num_beliefs": self.model.num_beliefs,
+            "model.num_targets": self.model.num_targets,
+        }
+        for name, value in positive.items():
+            if not isinstance(value, int) or value <= 0:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        for name, value in {"model_warmup": self.model_warmup, "clip_ramp": self.clip_ramp}.items():
+            if not isinstance(value, int) or value < 0:
+                raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
+        if self.random_action_std <= 0:
+            raise ValueError(f"random_action_std must be > 0, got {self.random_action_std!r}")
+        if self.num_envs % 2:
+            raise ValueError(
+                f"num_envs must be even (episodes come in pairs sharing xi), got {self.num_envs}"
+            )
+        if self.buffer_episodes < self.num_envs:
+            raise ValueError(
+                f"buffer_episodes ({self.buffer_episodes}) must be >= num_envs ({self.num_envs})"
+            )
+
+    def clip_at(self, iteration: jax.Array) -> jax.Array:
+        """PPO clip coefficient: 0 during the warm-up, then a linear ramp to ppo.clip."""
+        progress = (iteration - self.model_warmup + 1) / max(self.clip_ramp, 1)
+        return self.ppo.clip * jnp.clip(progress, 0.0, 1.0) * (iteration >= self.model_warmup)
+
+
+@struct.dataclass
+class TrainState:
+    policy: ppo.PPOParams
+    policy_opt: Any
+    model: bkf.ModelParams
+    model_opt: Any
+    obs_stats: RunningStats  # normalises the policy's view of the state
+    return_stats: RunningStats  # scale of discounted returns, for reward normalisation
+    buffer: EpisodeBuffer
+    rng: jax.Array
+    iteration: jax.Array  # () int32, completed train_step calls
+    nonfinite_episodes: jax.Array  # () int32, episodes masked out so far
+
+
+@struct.dataclass
+class Rollout:
+    """One batch of episodes, time-major (T, B, ...) except where noted."""
+
+    obs: jax.Array  # (T+1, B, obs_size)
+    policy_inputs: jax.Array  # (T, B, input_size)
+    actions: jax.Array  # (T, B, action_size) env actions a
+    unit_actions: jax.Array  # (T, B, action_size) sampled u, a = action_limit * u
+    log_probs: jax.Array  # (T, B)
+    eps_pre: jax.Array  # (T, B)
+    eps_post: jax.Array  # (T, B)
+    control_cost: jax.Array  # (T, B)
+    contact_cost: jax.Array  # (T, B)
+    done: jax.Array  # (T, B)
+    xi: jax.Array  # (B, xi_size)
+
+
+def make_model(env: Any, config: TrainConfig) -> bkf.BKF:
+    m = config.model
+    return bkf.BKF(
+        env.obs_size,
+        env.action_size,
+        latent_size=m.latent_size,
+        hidden=tuple(m.hidden),
+        min_noise=m.min_noise,
+        process_noise=m.process_noise,
+    )
+
+
+def policy_input_size(env: Any, config: TrainConfig) -> int:
+    extra = 2 * config.model.latent_size if config.policy_input == "state_belief" else 0
+    return env.obs_size + extra
+
+
+def buffer_capacity(env: Any, config: TrainConfig) -> tuple[int, str | None]:
+    """Episodes the model buffer holds on this device, and a message if sized down."""
+    per_episode = episode_bytes(env.episode_length, env.obs_size, env.action_size)
+    capacity, message = fit_capacity(config.buffer_episodes, per_episode, device_memory_bytes())
+    if capacity < config.num_envs:
+        raise ValueError(
+            f"the model buffer fits only {capacity} episodes on this device, fewer than "
+            f"num_envs={config.num_envs}; lower num_envs"
+        )
+    return capacity, message
+
+
+def make_collect(
+    env: Any, config: TrainConfig, num_envs: int | None = None
+) -> Callable[[TrainState, jax.Array], Rollout]:
+    """``collect(ts, key) -> Rollout``: Algorithm 1, lines 4-15, for a batch of episodes.
+
+    Used by ``train_step`` and, with another ``env`` (e.g. longer episodes) or
+    ``num_envs``, to evaluate a trained policy the same way it was trained.
+    """
+    num_envs = config.num_envs if num_envs is None else num_envs
+    model = make_model(env, config)
+    mode = batching.resolve(config.env_batching, env)
+    env_reset = batching.batched(env.reset, mode, config.env_batching_chunk)
+    env_step = batching.batched(env.step, mode, config.env_batching_chunk)
+    sample_domain = jax.vmap(env.sample_domain)
+    batched_error = jax.vmap(model.prediction_error, in_axes=(None, 0, 0, 0, 0))
+    batched_update = jax.vmap(model.update, in_axes=(None, 0, 0, 0, 0))
+
+    def policy_inputs(ts: TrainState, obs: jax.Array, belief: bkf.Belief) -> jax.Array:
+        x = jnp.clip(ts.obs_stats.normalize(obs), -10.0, 10.0)
+        if config.policy_input == "state_belief":
+            x = jnp.concatenate([x, belief.mean, jnp.log(belief.var)], axis=-1)
+        return x
+
+    def collect(ts: TrainState, key: jax.Array, xi: jax.Array | None = None) -> Rollout:
+        k_xi, k_reset, k_act = jax.random.split(key, 3)
+        if xi is None:
+            xi = sample_domain(jax.random.split(k_xi, num_envs))  # line 4
+        state = env_reset(jax.random.split(k_reset, num_envs), xi)  # line 5
+        prior = model.prior(ts.model)  # line 6
+        belief = jax.tree.map(lambda p: jnp.broadcast_to(p, (num_envs,) + p.shape), prior)
+
+        def env_step_fn(carry, step_key):
+            state, belief = carry
+            x = policy_inputs(ts, state.obs, belief)
+            if config.method == "random":
+                scale = config.random_action_std / env.action_limit
+                u = scale * jax.random.normal(step_key, (num_envs, env.action_size))
+                log_prob = jnp.zeros(num_envs)
+            else:
+                u, log_prob = ppo.sample_action(ts.policy, config.ppo, x, step_key)  # line 8
+            action = env.action_limit * u
+            next_state = env_step(state, action)  # line 10
+            s, s_next = state.obs, next_state.obs
+            eps_pre = batched_error(ts.model, belief, s, action, s_next)  # line 9
+            next_belief = batched_update(ts.model, belief, s, action, s_next)  # line 11
+            eps_post = batched_error(ts.model, next_belief, s, action, s_next)  # line 12
+            out = dict(
+                obs=s, policy_inputs=x, actions=action, unit_actions=u, log_probs=log_prob,
+                eps_pre=eps_pre, eps_post=eps_post,
+                control_cost=next_state.info["control_cost"],
+                contact_cost=next_state.info["contact_cost"], done=next_state.done,
+            )
+            return (next_state, next_belief), out
+
+        (final, _), out = jax.lax.scan(
+            env_step_fn, (state, belief), jax.random.split(k_act, env.episode_length)
+        )
+        obs = jnp.concatenate([out.pop("obs"), final.obs[None]])
+        return Rollout(obs=obs, xi=xi, **out)
+
+    return collect
+
+
+def make_train(
+    env: Any, config: TrainConfig, buffer_episodes: int | None = None
+) -> tuple[Callable[[jax.Array], TrainState], Callable[[TrainState], tuple[TrainState, dict]]]:
+    """Build the jitted ``init_fn(key) -> TrainState`` and ``train_step(ts) -> (ts, metrics)``.
+
+    ``buffer_episodes`` overrides the device-fitted capacity (``buffer_capacity``).
+    """
+    model = make_model(env, config)
+    capacity = buffer_episodes if buffer_episodes is not None else buffer_capacity(env, config)[0]
+    pair_capacity = capacity // 2
+    transitions = config.num_envs * env.episode_length
+    if transitions % config.ppo.minibatches:
+        raise ValueError(
+            f"num_envs * episode_length = {transitions} must be divisible by "
+            f"ppo.minibatches = {config.ppo.minibatches}"
+        )
+    collect = make_collect(env, config)
+    policy_optimizer = ppo.make_optimizer(config.ppo)
+    model_optimizer = optax.chain(
+        optax.clip_by_global_norm(config.model.max_grad_norm), optax.adam(config.model.learning_rate)
+    )
+    input_size = policy_input_size(env, config)
+    model_steps_per_epoch = math.ceil(config.num_envs / 2 / config.model.batch_pairs)
+
+    def init_fn(key: jax.Array) -> TrainState:
+        k_policy, k_model, k_rng = jax.random.split(key, 3)
+        policy = ppo.init_params(k_policy, config.ppo, input_size, env.action_size)
+        model_params = model.init_params(k_model)
+        return TrainState(
+            policy=policy,
+            policy_opt=policy_optimizer.init(policy),
+            model=model_params,
+            model_opt=model_optimizer.init(model_params.nets),
+            obs_stats=RunningStats.create(env.obs_size),
+            return_stats=RunningStats.create(),
+            buffer=EpisodeBuffer.create(pair_capacity, env.episode_length, env.obs_size, env.action_size),
+            rng=k_rng,
+            iteration=jnp.zeros((), jnp.int32),
+            nonfinite_episodes=jnp.zeros((), jnp.int32),
+        )
+
+    def intrinsic_rewards(r: Rollout) -> jax.Array:  # line 13
+        common = dict(
+            control_cost=r.control_cost, lam=config.curiosity_lambda,
+            contact_cost=r.contact_cost, control_coef=config.control_cost_coef,
+            contact_coef=config.contact_cost_coef,
+        )
+        if config.method == "curiosity":
+            return rewards.curiosity(r.eps_pre, **common)
+        return rewards.domain_curiosity(r.eps_pre, r.eps_post, **common)
+
+    def finite_episodes(r: Rollout) -> jax.Array:  # (B,) bool
+        def all_finite(x: jax.Array) -> jax.Array:
+            return jnp.all(jnp.isfinite(x.reshape(x.shape[0], x.shape[1], -1)), axis=(0, 2))
+
+        return all_finite(r.obs) & all_finite(r.eps_pre) & all_finite(r.eps_post) & all_finite(
+            r.control_cost[..., None]
+        ) & all_finite(r.contact_cost[..., None])
+
+    def scrub(r: Rollout, valid: jax.Array) -> Rollout:
+        """Zero every entry of masked episodes so no NaN reaches a gradient (0 * NaN = NaN)."""
+
+        def zero_invalid(x: jax.Array) -> jax.Array:
+            if x.ndim >= 2 and x.shape[1] == valid.shape[0]:
+                mask = valid.reshape((1, -1) + (1,) * (x.ndim - 2))
+                return jnp.where(mask, x, jnp.zeros_like(x))
+            return x
+
+        return r.replace(**{
+            f.name: zero_invalid(getattr(r, f.name)) for f in dataclasses.fields(r) if f.name != "xi"
+        })
+
+    # --- Algorithm 1, line 16: policy update -----------------------------------------
+    def policy_update(ts: TrainState, r: Rollout, reward: jax.Array, valid: jax.Array, key):
+        weights = jnp.broadcast_to(valid[None].astype(jnp.float32), reward.shape)
+        return_stats = ts.return_stats
+        if config.reward_normalization:
+            _, discounted = jax.lax.scan(
+                lambda g, x: (x + config.ppo.gamma * g,) * 2, jnp.zeros_like(reward[0]), reward,
+                reverse=True,
+            )
+            return_stats = return_stats.merge(discounted, weights)
+            reward = reward / return_stats.std
+        values = ppo.value(ts.policy, config.ppo, r.policy_inputs)
+        values = jnp.concatenate([values, jnp.zeros_like(values[:1])])  # terminal at the end
+        terminal = r.done | (jnp.arange(env.episode_length) == env.episode_length - 1)[:, None]
+        advantages, returns = ppo.gae(reward, values, terminal, config.ppo.gamma, config.ppo.gae_lambda)
+        flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
+        batch = ppo.PPOBatch(
+            inputs=flat(r.policy_inputs), actions=flat(r.unit_actions), log_probs=flat(r.log_probs),
+            advantages=flat(advantages), returns=flat(returns), weights=flat(weights),
+        )
+        clip = config.clip_at(ts.iteration)
+        entropy_scale = clip / config.ppo.clip if config.ppo.clip > 0 else 1.0
+        policy, policy_opt, info = ppo.update(
+            ts.policy, ts.policy_opt, batch, key, config.ppo, policy_optimizer, clip, entropy_scale
+        )
+        info["clip"] = clip
+        return ts.replace(policy=policy, policy_opt=policy_opt, return_stats=return_stats), info
+
+    # --- Algorithm 1, line 17: model update ------------------------------------------
+    def model_loss(nets, stats, obs, actions, weights, key):
+        """Eq. 6 on pairs (obs (P, 2, T+1, o)); which episode is context is random."""
+        params = bkf.ModelParams(nets=nets, stats=stats)
+        k_order, k_loss = jax.random.split(key)
+        swap = jax.random.bernoulli(k_order, shape=(obs.shape[0],))
+        first = lambda x: jnp.where(swap.reshape((-1,) + (1,) * (x.ndim - 2)), x[:, 1], x[:, 0])  # noqa: E731
+        second = lambda x: jnp.where(swap.reshape((-1,) + (1,) * (x.ndim - 2)), x[:, 0], x[:, 1])  # noqa: E731
+        pred, l2 = jax.vmap(
+            lambda co, ca, to, ta, k: model.pair_loss(
+                params, co, ca, to, ta, k, config.model.num_beliefs, config.model.num_targets,
+                config.model.belief_l2,
+            )
+        )(first(obs), first(actions), second(obs), second(actions), jax.random.split(k_loss, obs.shape[0]))
+        total = jnp.sum(weights * (pred + l2)) / jnp.maximum(jnp.sum(weights), 1.0)
+        return total, jnp.sum(weights * pred) / jnp.maximum(jnp.sum(weights), 1.0)
+
+    model_grad = jax.value_and_grad(model_loss, has_aux=True)
+
+    def model_update(ts: TrainState, key: jax.Array) -> tuple[TrainState, jax.Array]:
+        def grad_step(carry, step_key):
+            nets, opt_state = carry
+            k_sample, k_loss = jax.random.split(step_key)
+            obs, actions, weights = ts.buffer.sample(k_sample, config.model.batch_pairs)
+            (_, pred), grads = model_grad(nets, ts.model.stats, obs, actions, weights, k_loss)
+            updates, opt_state = model_optimizer.update(grads, opt_state, nets)
+            return (optax.apply_updates(nets, updates), opt_state), pred
+
+        steps = config.model_epochs * model_steps_per_epoch
+        (nets, model_opt), losses = jax.lax.scan(
+            grad_step, (ts.model.nets, ts.model_opt), jax.random.split(key, steps)
+        )
+        return ts.replace(model=ts.model.replace(nets=nets), model_opt=model_opt), jnp.mean(losses)
+
+    def train_step(ts: TrainState) -> tuple[TrainState, dict]:
+        rng, k_xi, k_collect, k_policy, k_model = jax.random.split(ts.rng, 5)
+        # Line 4, one xi per pair of episodes (the model's context and target episodes).
+        xi = jnp.tile(jax.vmap(env.sample_domain)(jax.random.split(k_xi, config.num_envs // 2)), (2, 1))
+        rollout = collect(ts, k_collect, xi)
+        valid = finite_episodes(rollout)
+        rollout = scrub(rollout, valid)
+        reward = jnp.where(valid[None], intrinsic_rewards(rollout), 0.0)
+        metrics: dict[str, jax.Array] = {}
+        if config.method != "random":
+            ts, info = policy_update(ts, rollout, reward, valid, k_policy)
+            metrics.update(info)
+        weights_tb = jnp.broadcast_to(valid[None], rollout.log_probs.shape)
+        ts = ts.replace(obs_stats=ts.obs_stats.merge(rollout.obs[:-1], weights_tb))
+        episodes_obs = jnp.swapaxes(rollout.obs, 0, 1)  # (B, T+1, obs)
+        episodes_actions = jnp.swapaxes(rollout.actions, 0, 1)
+        model_params = model.update_stats(ts.model, episodes_obs, episodes_actions, valid)
+        as_pairs = lambda x: jnp.swapaxes(x.reshape((2, -1) + x.shape[1:]), 0, 1)  # noqa: E731
+        pair_valid = valid[: config.num_envs // 2] & valid[config.num_envs // 2 :]
+        buffer = ts.buffer.push(as_pairs(episodes_obs), as_pairs(episodes_actions), pair_valid)
+        ts = ts.replace(model=model_params, buffer=buffer)
+        ts, loss = model_update(ts, k_model)
+        n_valid = jnp.maximum(jnp.sum(valid), 1)
+        per_episode = lambda x: jnp.sum(jnp.sum(x, axis=0) * valid) / n_valid  # noqa: E731
+        r_cur = rollout.eps_pre - rollout.eps_post
+        metrics.update(
+            model_loss=loss,
+            r_cur=per_episode(r_cur) / env.episode_length,
+            eps_pre=per_episode(rollout.eps_pre) / env.episode_length,
+            episode_return=per_episode(reward),
+            control_cost=per_episode(rollout.control_cost),
+            contact_cost=per_episode(rollout.contact_cost),
+            nonfinite_episodes=config.num_envs - jnp.sum(valid),
+        )
+        ts = ts.replace(
+            rng=rng,
+            iteration=ts.iteration + 1,
+            nonfinite_episodes=ts.nonfinite_episodes + config.num_envs - jnp.sum(valid).astype(jnp.int32),
+        )
+        return ts, metrics
+
+    return jax.jit(init_fn), jax.jit(train_step)

@@ -1,0 +1,204 @@
+"""The BKF model: Kalman maths, the disjoint context/target loss, and learned behaviour."""
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+import envs
+from domcur_jax import bkf
+
+MODEL = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16))
+
+
+@pytest.fixture(scope="module")
+def params():
+    p = MODEL.init_params(jax.random.PRNGKey(0))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (4, 11, 3))
+    return MODEL.update_stats(p, obs, jax.random.normal(jax.random.PRNGKey(2), (4, 10, 2)))
+
+
+def test_kalman_update_is_the_product_of_gaussians(params):
+    belief = bkf.Belief(mean=jnp.array([0.3, -1.0, 2.0, 0.0]), var=jnp.array([1.0, 0.5, 2.0, 1e-3]))
+    m = jnp.array([1.0, 1.0, -1.0, 5.0])
+    r = jnp.array([0.5, 2.0, 1e-2, 10.0])
+    new = MODEL.kalman_update(belief, m, r)
+    precision = 1 / belief.var + 1 / r
+    np.testing.assert_allclose(new.var, 1 / precision, rtol=1e-5)
+    np.testing.assert_allclose(new.mean, (belief.mean / belief.var + m / r) / precision, rtol=1e-5)
+
+
+def test_filtered_sequence_equals_closed_form_posterior(params):
+    s = jax.random.normal(jax.random.PRNGKey(3), (6, 3))
+    a = jax.random.normal(jax.random.PRNGKey(4), (6, 2))
+    s_next = s + jax.random.normal(jax.random.PRNGKey(5), (6, 3))
+    beliefs = MODEL.filter_sequence(params, s, a, s_next)
+    m, r = MODEL.measure(params, s, a, s_next)
+    prior = MODEL.prior(params)
+    for n in range(7):
+        precision = 1 / prior.var + jnp.sum(1 / r[:n], axis=0)
+        mean = (prior.mean / prior.var + jnp.sum(m[:n] / r[:n], axis=0)) / precision
+        np.testing.assert_allclose(beliefs.var[n], 1 / precision, rtol=1e-5)
+        np.testing.assert_allclose(beliefs.mean[n], mean, rtol=1e-4, atol=1e-6)
+    # update() is one step of the same filter
+    one = MODEL.update(params, prior, s[0], a[0], s_next[0])
+    np.testing.assert_allclose(one.mean, beliefs.mean[1], rtol=1e-6)
+
+
+def test_process_noise_inflates_the_variance(params):
+    noisy = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16), process_noise=0.1)
+    belief = bkf.Belief(mean=jnp.zeros(4), var=jnp.ones(4))
+    new = noisy.kalman_update(belief, jnp.ones(4), jnp.ones(4))
+    np.testing.assert_allclose(new.var, 0.5 + 0.1)
+    assert float(jnp.min(MODEL.measure(params, jnp.zeros(3), jnp.zeros(2), jnp.ones(3))[1])) >= MODEL.min_noise
+
+
+class _SpyBKF(bkf.BKF):
+    """Records every s' the measurement network (hence the belief) is built from."""
+
+    seen: list
+
+    def measure(self, params, s, a, s_next):
+        type(self).seen.append(np.asarray(s_next).reshape(-1, self.obs_size))
+        return super().measure(params, s, a, s_next)
+
+
+def test_loss_never_scores_a_transition_with_a_belief_built_from_it(params):
+    _SpyBKF.seen = []
+    spy = _SpyBKF(3, 2, latent_size=4, hidden=(16, 16))
+    context = jax.random.normal(jax.random.PRNGKey(6), (11, 3))
+    target = 100.0 + jax.random.normal(jax.random.PRNGKey(7), (11, 3))  # distinguishable values
+    actions = jnp.zeros((10, 2))
+    pred, l2 = spy.pair_loss(params, context, actions, target, actions, jax.random.PRNGKey(8), 64, 64, 1e-3)
+    measured = np.concatenate(_SpyBKF.seen)
+    assert measured.shape[0] == 10  # the whole context episode, once
+    assert np.all(measured < 50.0)  # and nothing from the target episode
+    assert float(pred) > 0 and float(l2) >= 0
+    # Changing the target episode cannot change the beliefs: the loss only moves
+    # through the residuals, so scoring the context against itself is a different number.
+    self_scored = spy.pair_loss(params, context, actions, context, actions, jax.random.PRNGKey(8), 64, 64, 1e-3)
+    assert float(self_scored[0]) != float(pred)
+    np.testing.assert_allclose(self_scored[1], l2)
+
+
+def _train(model, params, context_obs, context_act, target_obs, target_act, steps, lr=3e-3, batch=32):
+    optimizer = optax.adam(lr)
+
+    def loss(nets, key):
+        p = params.replace(nets=nets)
+        k_idx, k_loss = jax.random.split(key)
+        idx = jax.random.randint(k_idx, (batch,), 0, context_obs.shape[0])
+        pred, l2 = jax.vmap(lambda co, ca, to, ta, k: model.pair_loss(p, co, ca, to, ta, k, 128, 128, 1e-3))(
+            context_obs[idx], context_act[idx], target_obs[idx], target_act[idx], jax.random.split(k_loss, batch)
+        )
+        return jnp.mean(pred + l2)
+
+    @jax.jit
+    def run(nets, opt_state, key):
+        def step(carry, k):
+            nets, opt_state = carry
+            value, grads = jax.value_and_grad(loss)(nets, k)
+            updates, opt_state = optimizer.update(grads, opt_state, nets)
+            return (optax.apply_updates(nets, updates), opt_state), value
+
+        (nets, opt_state), values = jax.lax.scan(step, (nets, opt_state), jax.random.split(key, steps))
+        return nets, values
+
+    nets, values = run(params.nets, optimizer.init(params.nets), jax.random.PRNGKey(0))
+    return params.replace(nets=nets), values
+
+
+def test_bkf_learns_a_hidden_offset():
+    """s' = s + xi + noise with xi per episode: the belief must carry xi."""
+    model = bkf.BKF(1, 1, latent_size=2, hidden=(32, 32))
+    pairs, steps = 256, 20
+    xi = jax.random.uniform(jax.random.PRNGKey(0), (pairs, 1, 1), minval=-1, maxval=1)
+
+    def episodes(key):
+        inc = xi + 0.05 * jax.random.normal(key, (pairs, steps, 1))
+        return jnp.concatenate([jnp.zeros((pairs, 1, 1)), jnp.cumsum(inc, axis=1)], axis=1)
+
+    a, b = episodes(jax.random.PRNGKey(1)), episodes(jax.random.PRNGKey(2))
+    actions = jnp.zeros((pairs, steps, 1))
+    p = model.update_stats(model.init_params(jax.random.PRNGKey(3)), a, actions)
+    p, values = _train(model, p, a, actions, b, actions, steps=400)
+    assert float(values[-20:].mean()) < 0.1 * float(values[:5].mean())
+    # After observing one episode the prediction error is near the noise floor.
+    belief = model.filter_sequence(p, a[0, :-1], actions[0], a[0, 1:])
+    last = jax.tree.map(lambda x: x[-1], belief)
+    err = model.prediction_error(p, last, b[0, :-1], actions[0], b[0, 1:])
+    prior_err = model.prediction_error(p, model.prior(p), b[0, :-1], actions[0], b[0, 1:])
+    assert float(err.mean()) < 0.2 * float(prior_err.mean()) + 0.05
+
+
+# --- SpotsAndHoneypots: r_cur of a trained model -----------------------------------
+SPOTS = envs.make("spots")
+
+
+def spots_tour(key, xi):
+    """Scripted episodes that visit the honeypot and all three spots in a random order."""
+    targets = jnp.concatenate([SPOTS.spot_centres, SPOTS.honeypot_centre[None]])
+    order = jax.random.permutation(key, 4)
+    state = SPOTS.reset(key, xi)
+
+    def step(carry, k):
+        state, visited = carry
+        goal = targets[order[jnp.minimum(visited, 3)]]
+        action = 8.0 * (goal - state.obs[:2]) + 5.0 * jax.random.normal(k, (2,))
+        new = SPOTS.step(state, action)
+        visited = visited + (jnp.linalg.norm(new.obs[:2] - goal) < 0.7)
+        return (new, visited), (state.obs, action)
+
+    (final, _), (obs, actions) = jax.lax.scan(step, (state, 0), jax.random.split(key, SPOTS.episode_length))
+    return jnp.concatenate([obs, final.obs[None]]), actions
+
+
+@functools.lru_cache(maxsize=1)
+def trained_spots_model():
+    model = bkf.BKF(3, 2, latent_size=8, hidden=(64, 64))
+    pairs = 512
+    xi = jax.vmap(SPOTS.sample_domain)(jax.random.split(jax.random.PRNGKey(0), pairs))
+    tour = jax.jit(jax.vmap(spots_tour))
+    oa, aa = tour(jax.random.split(jax.random.PRNGKey(1), pairs), xi)
+    ob, ab = tour(jax.random.split(jax.random.PRNGKey(2), pairs), xi)
+    p = model.update_stats(model.init_params(jax.random.PRNGKey(3)), jnp.concatenate([oa, ob]), jnp.concatenate([aa, ab]))
+    p, _ = _train(model, p, oa, aa, ob, ab, steps=2000)
+    return model, p
+
+
+def test_trained_model_rewards_first_spot_visits_not_the_honeypot():
+    model, p = trained_spots_model()
+    n = 256
+    xi = jax.vmap(SPOTS.sample_domain)(jax.random.split(jax.random.PRNGKey(10), n))
+    obs, actions = jax.jit(jax.vmap(spots_tour))(jax.random.split(jax.random.PRNGKey(11), n), xi)
+
+    def errors(o, a):
+        def step(belief, x):
+            s, act, s_next = x
+            pre = model.prediction_error(p, belief, s, act, s_next)
+            belief = model.update(p, belief, s, act, s_next)
+            return belief, (pre, model.prediction_error(p, belief, s, act, s_next))
+
+        return jax.lax.scan(step, model.prior(p), (o[:-1], a, o[1:]))[1]
+
+    pre, post = jax.jit(jax.vmap(errors))(obs, actions)
+    r_cur = np.asarray(pre - post)
+    region = np.asarray(jax.vmap(jax.vmap(SPOTS.region))(obs[:, 1:, :2]))
+    first = np.zeros_like(region, bool)
+    for i in range(3):
+        inside = region == i
+        idx = inside.argmax(axis=1)
+        first[np.arange(n)[inside.any(axis=1)], idx[inside.any(axis=1)]] = True
+    honey = region == 3
+    assert honey.sum() > 500 and first.sum() > 600
+    first_mean, honey_mean = r_cur[first].mean(), r_cur[honey].mean()
+    first_pre, honey_pre = np.asarray(pre)[first].mean(), np.asarray(pre)[honey].mean()
+    print(f"r_cur first spot visits {first_mean:.3f} (eps_pre {first_pre:.3f}), "
+          f"honeypot {honey_mean:.4f} (eps_pre {honey_pre:.3f})")
+    # Entering a spot: the update explains a large share of the surprise ...
+    assert first_mean > 0.3 * first_pre
+    # ... in the honeypot, larger surprises and almost none of it is rewarded.
+    assert honey_pre > first_pre
+    assert abs(honey_mean) < 0.02 * honey_pre

@@ -1,0 +1,91 @@
+"""Rewards, GAE and the clipped surrogate against hand-computed cases."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from domcur_jax import ppo
+from domcur_jax.rewards import curiosity, domain_curiosity
+
+
+def test_reward_formulas():
+    r = domain_curiosity(jnp.array(0.5), jnp.array(0.2), jnp.array(4.0), lam=10.0,
+                         contact_cost=jnp.array(1.0), control_coef=0.5, contact_coef=2.0)
+    assert float(r) == pytest.approx(-0.5 * 4.0 - 2.0 * 1.0 + 10.0 * 0.3)
+    assert float(domain_curiosity(1.0, 1.0, 3.0, lam=1e4)) == pytest.approx(-3.0)
+    assert float(curiosity(jnp.array(0.5), jnp.array(4.0), lam=10.0, control_coef=0.5)) == pytest.approx(3.0)
+
+
+def test_gae_hand_computed():
+    gamma, lam = 0.9, 0.8
+    rewards = jnp.array([1.0, 0.0, 2.0])
+    values = jnp.array([0.5, 1.0, -1.0, 3.0])  # last is the bootstrap value
+    terminal = jnp.array([False, False, True])
+    adv, ret = ppo.gae(rewards, values, terminal, gamma, lam)
+    d2 = 2.0 - (-1.0)  # terminal: no bootstrap
+    d1 = 0.0 + 0.9 * -1.0 - 1.0
+    d0 = 1.0 + 0.9 * 1.0 - 0.5
+    a2 = d2
+    a1 = d1 + gamma * lam * a2
+    a0 = d0 + gamma * lam * a1
+    np.testing.assert_allclose(adv, [a0, a1, a2], rtol=1e-6)
+    np.testing.assert_allclose(ret, np.array([a0, a1, a2]) + np.array([0.5, 1.0, -1.0]), rtol=1e-6)
+
+
+def test_gae_terminal_cuts_the_trace():
+    rewards = jnp.array([0.0, 5.0])
+    values = jnp.zeros(3)
+    adv, _ = ppo.gae(rewards, values, jnp.array([True, True]), 0.99, 0.95)
+    np.testing.assert_allclose(adv, [0.0, 5.0])
+
+
+def test_clipped_surrogate_hand_cases():
+    old = jnp.zeros(4)
+    new = jnp.log(jnp.array([1.5, 1.5, 0.5, 0.5]))
+    adv = jnp.array([1.0, -1.0, 1.0, -1.0])
+    # ratio 1.5, A>0: clipped to 1.2 -> 1.2 ; ratio 1.5, A<0: min(-1.5, -1.2) = -1.5
+    # ratio 0.5, A>0: min(0.5, 0.8) = 0.5 ; ratio 0.5, A<0: min(-0.5, -0.8) = -0.8
+    expected = -np.mean([1.2, -1.5, 0.5, -0.8])
+    assert float(ppo.clipped_surrogate_loss(new, old, adv, 0.2)) == pytest.approx(expected, rel=1e-6)
+
+
+def _fixed_batch(config, n=64):
+    params = ppo.init_params(jax.random.PRNGKey(0), config, 2, 1)
+    x = jax.random.normal(jax.random.PRNGKey(1), (n, 2))
+    u, logp = ppo.sample_action(params, config, x, jax.random.PRNGKey(2))
+    adv = u[:, 0]  # reward larger actions
+    batch = ppo.PPOBatch(inputs=x, actions=u, log_probs=logp, advantages=adv, returns=adv, weights=jnp.ones(n))
+    return params, batch
+
+
+def test_zero_clip_freezes_the_policy_but_trains_the_value():
+    config = ppo.PPOConfig(hidden=(16,), minibatches=2, epochs=2, learning_rate=1e-2, entropy_coef=0.01)
+    params, batch = _fixed_batch(config)
+    opt = ppo.make_optimizer(config)
+    new, _, _ = ppo.update(params, opt.init(params), batch, jax.random.PRNGKey(3), config, opt, 0.0, 0.0)
+    for a, b in zip(jax.tree.leaves((params.policy, params.log_std)), jax.tree.leaves((new.policy, new.log_std))):
+        np.testing.assert_array_equal(a, b)
+    assert any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(params.value), jax.tree.leaves(new.value)))
+
+
+def test_gaussian_log_prob_matches_closed_form():
+    mean = jnp.array([0.5, -1.0])
+    log_std = jnp.log(jnp.array([2.0, 0.5]))
+    u = jnp.array([1.0, 0.0])
+    expected = sum(
+        -0.5 * ((x - m) / s) ** 2 - np.log(s) - 0.5 * np.log(2 * np.pi)
+        for x, m, s in zip([1.0, 0.0], [0.5, -1.0], [2.0, 0.5])
+    )
+    assert float(ppo.gaussian_log_prob(mean, log_std, u)) == pytest.approx(expected, rel=1e-6)
+
+
+def test_ppo_update_improves_surrogate_on_fixed_batch():
+    config = ppo.PPOConfig(hidden=(16,), minibatches=2, epochs=4, learning_rate=1e-2)
+    params, batch = _fixed_batch(config)
+    x = batch.inputs
+    opt = ppo.make_optimizer(config)
+    new, _, info = ppo.update(params, opt.init(params), batch, jax.random.PRNGKey(3), config, opt, 0.2)
+    before = ppo.policy_mean(params, config, x).mean()
+    after = ppo.policy_mean(new, config, x).mean()
+    assert float(after) > float(before)
+    assert set(info) >= {"policy_loss", "value_loss", "entropy", "approx_kl"}

@@ -1,0 +1,111 @@
+"""The fused train_step: runs, learns, is reproducible, vmaps over seeds, guards NaNs."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from domcur_jax.ppo import PPOConfig
+from domcur_jax.train import ModelConfig, TrainConfig, make_train
+
+ENV = envs.make("spots", episode_length=20)
+CONFIG = TrainConfig(
+    num_envs=16,
+    model=ModelConfig(hidden=(32, 32), latent_size=4, batch_pairs=8, learning_rate=3e-3),
+    ppo=PPOConfig(hidden=(16, 16), minibatches=4, epochs=2),
+    buffer_episodes=64,
+    model_warmup=2,
+    clip_ramp=2,
+)
+
+
+@pytest.fixture(scope="module")
+def train_fns():
+    return make_train(ENV, CONFIG)
+
+
+def run(train_fns, seed, iterations):
+    init_fn, train_step = train_fns
+    ts = init_fn(jax.random.PRNGKey(seed))
+    history = []
+    for _ in range(iterations):
+        ts, metrics = train_step(ts)
+        history.append(jax.device_get(metrics))
+    return ts, history
+
+
+def test_train_step_runs_and_lowers_the_model_loss(train_fns):
+    ts, history = run(train_fns, 0, 16)
+    losses = [float(m["model_loss"]) for m in history]
+    assert np.all(np.isfinite(losses))
+    # Per-iteration losses are noisy (honeypot noise, 8 pairs a step); the untrained
+    # model's first loss is still several times the late ones.
+    assert np.mean(losses[-4:]) < 0.5 * losses[0]
+    assert int(ts.iteration) == 16
+    assert [float(m["clip"]) for m in history[:4]] == pytest.approx([0.0, 0.0, 0.1, 0.2])
+    assert int(ts.buffer.num_valid()) == 32  # 16 iterations x 8 pairs into 32 slots
+    assert float(history[-1]["nonfinite_episodes"]) == 0
+
+
+def test_same_seed_same_result(train_fns):
+    a, ha = run(train_fns, 5, 2)
+    b, hb = run(train_fns, 5, 2)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_vmap_over_seeds_matches_separate_calls(train_fns):
+    init_fn, train_step = train_fns
+    keys = jnp.stack([jax.random.PRNGKey(1), jax.random.PRNGKey(2)])
+    batched = jax.vmap(init_fn)(keys)
+    vstep = jax.jit(jax.vmap(train_step))
+    for _ in range(2):
+        batched, metrics = vstep(batched)
+    for i, seed in enumerate((1, 2)):
+        single, history = run(train_fns, seed, 2)
+        for x, y in zip(jax.tree.leaves(single), jax.tree.leaves(batched)):
+            np.testing.assert_allclose(x, y[i], rtol=2e-4, atol=2e-5)
+        assert float(metrics["model_loss"][i]) == pytest.approx(float(history[-1]["model_loss"]), rel=1e-3)
+
+
+@dataclasses.dataclass(frozen=True)
+class _ExplodingSpots(type(ENV)):
+    """Spots whose physics turns NaN for episodes with xi_0 > 4 (~25% of them)."""
+
+    def step(self, state, action):
+        new = super().step(state, action)
+        bad = (state.xi[0] > 4.0) & (state.t >= 3)
+        return new.replace(obs=jnp.where(bad, jnp.nan, new.obs))
+
+
+def test_nonfinite_episodes_are_masked_and_parameters_stay_finite():
+    env = _ExplodingSpots(episode_length=20)
+    init_fn, train_step = make_train(env, CONFIG)
+    ts = init_fn(jax.random.PRNGKey(0))
+    total = 0
+    for _ in range(4):
+        ts, metrics = train_step(ts)
+        total += int(metrics["nonfinite_episodes"])
+    assert total > 0 and int(ts.nonfinite_episodes) == total
+    for leaf in jax.tree.leaves((ts.policy, ts.model, ts.obs_stats, ts.return_stats, ts.buffer.obs)):
+        assert bool(jnp.all(jnp.isfinite(leaf)))
+    assert np.isfinite(float(metrics["model_loss"]))
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(method="greedy"), "unknown method 'greedy'; allowed: domain_curiosity, curiosity, random"),
+        (dict(num_envs=0), "num_envs must be a positive integer"),
+        (dict(num_envs=7, buffer_episodes=64), "num_envs must be even"),
+        (dict(buffer_episodes=4), r"buffer_episodes \(4\) must be >= num_envs"),
+        (dict(policy_input="pixels"), "unknown policy_input"),
+        (dict(env_batching="threads"), "unknown env_batching"),
+        (dict(model_warmup=-1), "model_warmup must be a non-negative integer"),
+    ],
+)
+def test_config_rejects_bad_values(change, message):
+    with pytest.raises(ValueError, match=message):
+        dataclasses.replace(CONFIG, **change)
