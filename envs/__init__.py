@@ -14,6 +14,8 @@ from envs.base import Env, EnvState
 # name -> (module, class); modules are imported on first use.
 _REGISTRY: dict[str, tuple[str, str]] = {
     "spots": ("envs.spots", "SpotsAndHoneypots"),
+    "fetchslide": ("envs.fetch_slide", "FetchSlide"),
+    "findbox": ("envs.panda_findbox", "PandaFindBox"),
 }
 
 

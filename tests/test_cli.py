@@ -29,7 +29,7 @@ def call(argv, capsys):
 @pytest.mark.parametrize(
     "argv, expected",
     [
-        (["--env", "nope"], "unknown environment 'nope'; allowed: spots"),
+        (["--env", "nope"], "unknown environment 'nope'; allowed: fetchslide, findbox, spots"),
         (["--env", "spots", "--method", "greedy"], "unknown method 'greedy'; allowed: domain_curiosity, curiosity, random"),
         (["--env", "spots", "--preset", "huge"], "unknown preset 'huge'; allowed: auto, cpu, gpu"),
         (["--env", "spots", "--num-envs", "0"], "--num-envs must be a positive integer, got 0"),
@@ -38,6 +38,7 @@ def call(argv, capsys):
         (["--env", "spots", "--seed", "x"], "invalid int value"),
         (["--env", "spots", "--bogus"], "unrecognized arguments: --bogus"),
         ([], "--env is required"),
+        (["--env", "findbox"], "no presets for environment 'findbox'"),
         (["--resume", "nowhere"], "not a run directory"),
     ],
 )
