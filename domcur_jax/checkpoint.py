@@ -28,6 +28,8 @@ def save(directory: str | Path, ts: Any) -> int:
     """Save ``ts`` under its iteration number; returns that number."""
     step = int(jax.device_get(ts.iteration))
     with _manager(Path(directory)) as manager:
+        if step in manager.all_steps():  # already saved (e.g. periodic save at the last step)
+            return step
         manager.save(step, args=ocp.args.StandardSave(ts), force=True)
         manager.wait_until_finished()
     return step

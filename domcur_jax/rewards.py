@@ -9,6 +9,16 @@ from __future__ import annotations
 import jax
 
 
+def cost_penalty(
+    control_cost: jax.Array,
+    contact_cost: jax.Array | float = 0.0,
+    control_coef: float = 1.0,
+    contact_coef: float = 1.0,
+) -> jax.Array:
+    """r_control = -c * control_cost - c_f * contact_cost (the paper's regulariser)."""
+    return -control_coef * control_cost - contact_coef * contact_cost
+
+
 def domain_curiosity(
     eps_pre: jax.Array,
     eps_post: jax.Array,
@@ -18,12 +28,8 @@ def domain_curiosity(
     control_coef: float = 1.0,
     contact_coef: float = 1.0,
 ) -> jax.Array:
-    """r = -c * control_cost - c_f * contact_cost + lam * (eps_pre - eps_post).
-
-    With the default coefficients this is the paper's r_control + lam * r_cur, where
-    r_control = -control_cost.
-    """
-    return -control_coef * control_cost - contact_coef * contact_cost + lam * (eps_pre - eps_post)
+    """r = r_control + lam * (eps_pre - eps_post): reward for what the update explained."""
+    return cost_penalty(control_cost, contact_cost, control_coef, contact_coef) + lam * (eps_pre - eps_post)
 
 
 def curiosity(
@@ -34,5 +40,5 @@ def curiosity(
     control_coef: float = 1.0,
     contact_coef: float = 1.0,
 ) -> jax.Array:
-    """The 'standard curious' baseline: r = -c * control_cost - c_f * contact_cost + lam * eps_pre."""
-    return -control_coef * control_cost - contact_coef * contact_cost + lam * eps_pre
+    """The 'standard curious' baseline: r = r_control + lam * eps_pre."""
+    return cost_penalty(control_cost, contact_cost, control_coef, contact_coef) + lam * eps_pre

@@ -81,7 +81,8 @@ def _final_state(directory):
 
 
 def test_tiny_run_writes_outputs_and_resumes_exactly(capsys, in_tmp):
-    code, err = call(TINY + ["--iterations", "3", "--out", "straight"], capsys)
+    # checkpoint every iteration: the final save meets an existing step
+    code, err = call(TINY + ["--iterations", "3", "--checkpoint-every", "1", "--out", "straight"], capsys)
     assert code == 0, err
     straight = in_tmp / "straight"
     for name in ("config.json", "metrics.jsonl", "summary.json", "trajectories.png", "checkpoints", "tb"):

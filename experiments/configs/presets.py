@@ -22,19 +22,22 @@ class Preset:
 
 
 def _spots(name: str) -> Preset:
-    model = ModelConfig(hidden=(64, 64), latent_size=8)
+    # Tuned on the 2-core CPU (see the issue notes): a faster model (lr 3e-3, 8 passes)
+    # than the library defaults, and a small entropy bonus.
+    model = ModelConfig(hidden=(64, 64), latent_size=8, learning_rate=3e-3)
+    common = dict(model=model, model_warmup=60, clip_ramp=60, model_epochs=8)
     if name == "cpu":
         return Preset(
             "cpu",
-            TrainConfig(num_envs=256, model=model, model_warmup=60, clip_ramp=60),
-            iterations=500,
-            description="small CPU run: 256 parallel episodes x 500 iterations",
+            TrainConfig(num_envs=256, ppo=PPOConfig(entropy_coef=0.01), **common),
+            iterations=600,
+            description="small CPU run: 256 parallel episodes x 600 iterations",
         )
     return Preset(
         "gpu",
-        TrainConfig(num_envs=4096, model=model, ppo=PPOConfig(minibatches=16), model_warmup=60, clip_ramp=60),
-        iterations=500,
-        description="GPU run: 4096 parallel episodes x 500 iterations",
+        TrainConfig(num_envs=4096, ppo=PPOConfig(entropy_coef=0.01, minibatches=16), **common),
+        iterations=600,
+        description="GPU run: 4096 parallel episodes x 600 iterations",
     )
 
 
