@@ -181,6 +181,23 @@ class BKF:
         target = params.stats.delta.normalize(s_next - s)
         return jnp.sum((target - self.predict_normalized_delta(params, belief, s, a)) ** 2, axis=-1)
 
+    def observe(
+        self, params: ModelParams, belief: Belief, s: jax.Array, a: jax.Array, s_next: jax.Array
+    ) -> tuple[jax.Array, jax.Array, Belief]:
+        """(eps_pre, eps_post, phi_{t+1}) for one transition: Algorithm 1, lines 9-12.
+
+        The prediction head depends on (s, a) only, so it is evaluated once for both the
+        pre- and the post-update prediction.
+        """
+        target = params.stats.delta.normalize(s_next - s)
+        b, c = self.prediction_head(params, s, a)
+        new_belief = self.update(params, belief, s, a, s_next)
+
+        def error(mean: jax.Array) -> jax.Array:
+            return jnp.sum((target - b - jnp.einsum("...ol,...l->...o", c, mean)) ** 2, axis=-1)
+
+        return error(belief.mean), error(new_belief.mean), new_belief
+
     # --- training -----------------------------------------------------------------
     def filter_sequence(
         self, params: ModelParams, s: jax.Array, a: jax.Array, s_next: jax.Array

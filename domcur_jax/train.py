@@ -196,8 +196,7 @@ def make_collect(
     env_reset = batching.batched(env.reset, mode, config.env_batching_chunk)
     env_step = batching.batched(env.step, mode, config.env_batching_chunk)
     sample_domain = jax.vmap(env.sample_domain)
-    batched_error = jax.vmap(model.prediction_error, in_axes=(None, 0, 0, 0, 0))
-    batched_update = jax.vmap(model.update, in_axes=(None, 0, 0, 0, 0))
+    batched_observe = jax.vmap(model.observe, in_axes=(None, 0, 0, 0, 0))
 
     def policy_inputs(ts: TrainState, obs: jax.Array, belief: bkf.Belief) -> jax.Array:
         x = jnp.clip(ts.obs_stats.normalize(obs), -10.0, 10.0)
@@ -225,9 +224,8 @@ def make_collect(
             action = env.action_limit * u
             next_state = env_step(state, action)  # line 10
             s, s_next = state.obs, next_state.obs
-            eps_pre = batched_error(ts.model, belief, s, action, s_next)  # line 9
-            next_belief = batched_update(ts.model, belief, s, action, s_next)  # line 11
-            eps_post = batched_error(ts.model, next_belief, s, action, s_next)  # line 12
+            # lines 9, 11, 12: pre-update error, belief update, post-update error
+            eps_pre, eps_post, next_belief = batched_observe(ts.model, belief, s, action, s_next)
             out = dict(
                 obs=s, policy_inputs=x, actions=action, unit_actions=u, log_probs=log_prob,
                 eps_pre=eps_pre, eps_post=eps_post,

@@ -42,9 +42,13 @@ def test_filtered_sequence_equals_closed_form_posterior(params):
         mean = (prior.mean / prior.var + jnp.sum(m[:n] / r[:n], axis=0)) / precision
         np.testing.assert_allclose(beliefs.var[n], 1 / precision, rtol=1e-5)
         np.testing.assert_allclose(beliefs.mean[n], mean, rtol=1e-4, atol=1e-6)
-    # update() is one step of the same filter
+    # update() is one step of the same filter, and observe() agrees with the pieces
     one = MODEL.update(params, prior, s[0], a[0], s_next[0])
     np.testing.assert_allclose(one.mean, beliefs.mean[1], rtol=1e-6)
+    pre, post, via_observe = MODEL.observe(params, prior, s[0], a[0], s_next[0])
+    np.testing.assert_allclose(via_observe.mean, one.mean, rtol=1e-6)
+    np.testing.assert_allclose(pre, MODEL.prediction_error(params, prior, s[0], a[0], s_next[0]), rtol=1e-5)
+    np.testing.assert_allclose(post, MODEL.prediction_error(params, one, s[0], a[0], s_next[0]), rtol=1e-5)
 
 
 def test_process_noise_inflates_the_variance(params):
