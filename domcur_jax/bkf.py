@@ -243,3 +243,26 @@ class BKF:
         residual = params.stats.delta.normalize(tn - ts) - b
         errors = jnp.sum((residual[None] - jnp.einsum("nol,kl->kno", c, means)) ** 2, axis=-1)
         return jnp.mean(errors), belief_l2 * jnp.mean(jnp.sum(means**2, axis=-1))
+
+    def gapped_loss(
+        self, params: ModelParams, obs: jax.Array, actions: jax.Array, key: jax.Array, belief_l2: float
+    ) -> tuple[jax.Array, jax.Array]:
+        """Eq. 6 within one episode, context and targets interleaved with gaps.
+
+        Transitions are taken in blocks of 4 from a random offset: [context, gap, target,
+        gap]. No target is adjacent to a context transition, so no target starts at a
+        context transition's s' (or ends at its s) - the leak that made plain
+        interleaving learn to carry the last noise draw. Every (belief, target) pair of
+        the episode is scored.
+        """
+        steps = actions.shape[0]
+        blocks = steps // 4
+        offset = jax.random.randint(key, (), 0, 4)
+        context = (4 * jnp.arange(blocks) + offset) % steps
+        target = (context + 2) % steps
+        s, s_next = obs[:-1], obs[1:]
+        beliefs = self.filter_sequence(params, s[context], actions[context], s_next[context])
+        b, c = self.prediction_head(params, s[target], actions[target])
+        residual = params.stats.delta.normalize(s_next[target] - s[target]) - b
+        errors = jnp.sum((residual[None] - jnp.einsum("nol,kl->kno", c, beliefs.mean)) ** 2, axis=-1)
+        return jnp.mean(errors), belief_l2 * jnp.mean(jnp.sum(beliefs.mean**2, axis=-1))

@@ -41,6 +41,7 @@ from domcur_jax.normalizer import RunningStats
 
 METHODS = ("domain_curiosity", "curiosity", "random")
 POLICY_INPUTS = ("state", "state_belief")
+MODEL_CONTEXTS = ("pair", "gapped", "both")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,6 +56,9 @@ class ModelConfig:
     num_beliefs: int = 128  # beliefs phi_t scored per pair (subsampled t; all if >= T+1)
     num_targets: int = 128  # target transitions per belief (subsampled n; all if >= T)
     belief_l2: float = 1e-3  # beta
+    # Where Eq. 6 takes context and targets from: "pair" (two episodes of one xi),
+    # "gapped" (one episode, interleaved with gaps) or "both" (the sum).
+    context: str = "pair"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,6 +83,10 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"unknown method {self.method!r}; allowed: {', '.join(METHODS)}")
+        if self.model.context not in MODEL_CONTEXTS:
+            raise ValueError(
+                f"unknown model.context {self.model.context!r}; allowed: {', '.join(MODEL_CONTEXTS)}"
+            )
         if self.policy_input not in POLICY_INPUTS:
             raise ValueError(
                 f"unknown policy_input {self.policy_input!r}; allowed: {', '.join(POLICY_INPUTS)}"
@@ -351,12 +359,22 @@ def make_train(
         swap = jax.random.bernoulli(k_order, shape=(obs.shape[0],))
         first = lambda x: jnp.where(swap.reshape((-1,) + (1,) * (x.ndim - 2)), x[:, 1], x[:, 0])  # noqa: E731
         second = lambda x: jnp.where(swap.reshape((-1,) + (1,) * (x.ndim - 2)), x[:, 0], x[:, 1])  # noqa: E731
-        pred, l2 = jax.vmap(
-            lambda co, ca, to, ta, k: model.pair_loss(
-                params, co, ca, to, ta, k, config.model.num_beliefs, config.model.num_targets,
-                config.model.belief_l2,
-            )
-        )(first(obs), first(actions), second(obs), second(actions), jax.random.split(k_loss, obs.shape[0]))
+        keys = jax.random.split(k_loss, obs.shape[0])
+        pred = l2 = 0.0
+        if config.model.context in ("pair", "both"):
+            p_pred, p_l2 = jax.vmap(
+                lambda co, ca, to, ta, k: model.pair_loss(
+                    params, co, ca, to, ta, k, config.model.num_beliefs, config.model.num_targets,
+                    config.model.belief_l2,
+                )
+            )(first(obs), first(actions), second(obs), second(actions), keys)
+            pred, l2 = pred + p_pred, l2 + p_l2
+        if config.model.context in ("gapped", "both"):
+            episode_loss = jax.vmap(jax.vmap(
+                lambda o, a, k: model.gapped_loss(params, o, a, k, config.model.belief_l2),
+                in_axes=(0, 0, None)))
+            g_pred, g_l2 = episode_loss(obs, actions, keys)  # (P, 2)
+            pred, l2 = pred + jnp.mean(g_pred, axis=1), l2 + jnp.mean(g_l2, axis=1)
         total = jnp.sum(weights * (pred + l2)) / jnp.maximum(jnp.sum(weights), 1.0)
         return total, jnp.sum(weights * pred) / jnp.maximum(jnp.sum(weights), 1.0)
 

@@ -87,6 +87,36 @@ def test_loss_never_scores_a_transition_with_a_belief_built_from_it(params):
     np.testing.assert_allclose(self_scored[1], l2)
 
 
+class _IndexSpyBKF(bkf.BKF):
+    """Records which transitions build beliefs (measure) and which are scored (head)."""
+
+    context: list
+    targets: list
+
+    def measure(self, params, s, a, s_next):
+        type(self).context.append(np.asarray(s[..., 0]).reshape(-1))
+        return super().measure(params, s, a, s_next)
+
+    def prediction_head(self, params, s, a):
+        type(self).targets.append(np.asarray(s[..., 0]).reshape(-1))
+        return super().prediction_head(params, s, a)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_gapped_loss_keeps_targets_away_from_context(params, seed):
+    _IndexSpyBKF.context, _IndexSpyBKF.targets = [], []
+    spy = _IndexSpyBKF(3, 2, latent_size=4, hidden=(16, 16))
+    steps = 20
+    obs = jnp.broadcast_to(jnp.arange(steps + 1, dtype=jnp.float32)[:, None], (steps + 1, 3))  # s_t = t
+    pred, _ = spy.gapped_loss(params, obs, jnp.zeros((steps, 2)), jax.random.PRNGKey(seed), 1e-3)
+    context = set(np.concatenate(_IndexSpyBKF.context).astype(int))
+    targets = set(np.concatenate(_IndexSpyBKF.targets).astype(int))
+    assert len(context) == len(targets) == steps // 4
+    for t in targets:  # neither the transition itself nor a neighbour built a belief
+        assert not {t - 1, t, t + 1} & context
+    assert np.isfinite(float(pred))
+
+
 def _train(model, params, context_obs, context_act, target_obs, target_act, steps, lr=3e-3, batch=32):
     optimizer = optax.adam(lr)
 

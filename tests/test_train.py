@@ -70,6 +70,14 @@ def test_vmap_over_seeds_matches_separate_calls(train_fns):
         assert float(metrics["model_loss"][i]) == pytest.approx(float(history[-1]["model_loss"]), rel=1e-3)
 
 
+@pytest.mark.parametrize("context", ["gapped", "both"])
+def test_other_model_contexts_train(context):
+    config = dataclasses.replace(CONFIG, model=dataclasses.replace(CONFIG.model, context=context))
+    _, history = run(make_train(ENV, config), 0, 6)
+    losses = [float(m["model_loss"]) for m in history]
+    assert np.all(np.isfinite(losses)) and np.mean(losses[-2:]) < losses[0]
+
+
 @dataclasses.dataclass(frozen=True)
 class _ExplodingSpots(type(ENV)):
     """Spots whose physics turns NaN for episodes with xi_0 > 4 (~25% of them)."""
@@ -104,6 +112,7 @@ def test_nonfinite_episodes_are_masked_and_parameters_stay_finite():
         (dict(policy_input="pixels"), "unknown policy_input"),
         (dict(env_batching="threads"), "unknown env_batching"),
         (dict(model_warmup=-1), "model_warmup must be a non-negative integer"),
+        (dict(model=ModelConfig(context="future")), "unknown model.context 'future'"),
     ],
 )
 def test_config_rejects_bad_values(change, message):
