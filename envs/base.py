@@ -14,6 +14,7 @@ import dataclasses
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 from flax import struct
 
 
@@ -37,6 +38,20 @@ class EnvState:
     t: jax.Array
     info: dict[str, jax.Array]
     physics: Any
+
+    @classmethod
+    def at_reset(cls, obs: jax.Array, xi: jax.Array, physics: Any, reward: jax.Array | float = 0.0) -> "EnvState":
+        """The state right after a reset: t = 0, not done, zero costs."""
+        zero = jnp.zeros(())
+        return cls(
+            obs=obs,
+            xi=xi,
+            reward=jnp.asarray(reward, jnp.float32),
+            done=jnp.zeros((), bool),
+            t=jnp.zeros((), jnp.int32),
+            info={"control_cost": zero, "contact_cost": zero},
+            physics=physics,
+        )
 
 
 class Env:

@@ -324,16 +324,11 @@ class FetchSlide(Env):
             ctrl=jnp.zeros_like(data.ctrl),
             mocap_pos=home[None],
         )
-        zero = jnp.zeros(())
         xi = jnp.asarray(xi, jnp.float32).reshape((self.xi_size,))
-        return EnvState(
-            obs=self._observe(data),
-            xi=xi,
-            reward=-jnp.linalg.norm(puck - goal),
-            done=jnp.zeros((), bool),
-            t=jnp.zeros((), jnp.int32),
-            info={"control_cost": zero, "contact_cost": zero},
+        return EnvState.at_reset(
+            self._observe(data), xi,
             physics=FetchSlidePhysics(data=data, goal=goal, puck_start=puck),
+            reward=-jnp.linalg.norm(puck - goal),
         )
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:

@@ -242,16 +242,7 @@ class PandaFindBox(Env):
         box_pos = jnp.concatenate([xi.astype(jnp.float32), box_z])
         data = mjx.make_data(self._mjx_model)
         data = data.replace(qpos=q0, mocap_pos=box_pos[None])
-        zero = jnp.zeros(())
-        return EnvState(
-            obs=jnp.concatenate([q0, jnp.zeros(NUM_JOINTS)]),
-            xi=xi,
-            reward=zero,
-            done=jnp.zeros((), bool),
-            t=jnp.zeros((), jnp.int32),
-            info={"control_cost": zero, "contact_cost": zero},
-            physics=data,
-        )
+        return EnvState.at_reset(jnp.concatenate([q0, jnp.zeros(NUM_JOINTS)]), xi, physics=data)
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         m = self._mjx_model

@@ -103,16 +103,7 @@ class SpotsAndHoneypots(Env):
     def reset(self, key: jax.Array, xi: jax.Array) -> EnvState:
         key, obs_key = jax.random.split(key)
         obs = self._observe(obs_key, jnp.zeros(2), xi)
-        zero = jnp.zeros(())
-        return EnvState(
-            obs=obs,
-            xi=xi,
-            reward=zero,
-            done=jnp.zeros((), bool),
-            t=jnp.zeros((), jnp.int32),
-            info={"control_cost": zero, "contact_cost": zero},
-            physics=key,
-        )
+        return EnvState.at_reset(obs, xi, physics=key)
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         action = jnp.clip(action, -self.action_limit, self.action_limit)
