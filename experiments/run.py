@@ -166,7 +166,7 @@ def execute(plan: Plan) -> dict:
     env = envs.make(plan.env_name)
     config = plan.train_config
     print(f"[domcur-jax] env={plan.env_name} method={plan.method} preset={plan.preset_name} "
-          f"({plan.description}) backend={jax.default_backend()} seed={plan.seed}")
+          f"({plan.description}) iterations={plan.iterations} backend={jax.default_backend()} seed={plan.seed}")
     capacity, message = buffer_capacity(env, config)
     if message:
         print(f"[domcur-jax] {message}")
