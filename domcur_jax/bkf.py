@@ -213,6 +213,19 @@ class BKF:
         _, beliefs = jax.lax.scan(step, prior, (m, r))
         return jax.tree.map(lambda p, b: jnp.concatenate([p[None], b]), prior, beliefs)
 
+    def _score(
+        self, params: ModelParams, means: jax.Array, s: jax.Array, a: jax.Array, s_next: jax.Array,
+        belief_l2: float,
+    ) -> tuple[jax.Array, jax.Array]:
+        """Eq. 6 terms for beliefs ``means (K, latent)`` on targets ``(N, ...)``.
+
+        f is affine in mu, so all K x N predictions are one einsum over the N heads.
+        """
+        b, c = self.prediction_head(params, s, a)
+        residual = params.stats.delta.normalize(s_next - s) - b  # (N, obs)
+        errors = jnp.sum((residual[None] - jnp.einsum("nol,kl->kno", c, means)) ** 2, axis=-1)
+        return jnp.mean(errors), belief_l2 * jnp.mean(jnp.sum(means**2, axis=-1))
+
     def pair_loss(
         self,
         params: ModelParams,
@@ -239,10 +252,7 @@ class BKF:
         means = beliefs.mean[jax.random.permutation(k_belief, steps + 1)[:num_beliefs]]
         chosen = jax.random.permutation(k_target, target_actions.shape[0])[:num_targets]
         ts, ta, tn = target_obs[:-1][chosen], target_actions[chosen], target_obs[1:][chosen]
-        b, c = self.prediction_head(params, ts, ta)
-        residual = params.stats.delta.normalize(tn - ts) - b
-        errors = jnp.sum((residual[None] - jnp.einsum("nol,kl->kno", c, means)) ** 2, axis=-1)
-        return jnp.mean(errors), belief_l2 * jnp.mean(jnp.sum(means**2, axis=-1))
+        return self._score(params, means, ts, ta, tn, belief_l2)
 
     def gapped_loss(
         self, params: ModelParams, obs: jax.Array, actions: jax.Array, key: jax.Array, belief_l2: float
@@ -262,7 +272,4 @@ class BKF:
         target = (context + 2) % steps
         s, s_next = obs[:-1], obs[1:]
         beliefs = self.filter_sequence(params, s[context], actions[context], s_next[context])
-        b, c = self.prediction_head(params, s[target], actions[target])
-        residual = params.stats.delta.normalize(s_next[target] - s[target]) - b
-        errors = jnp.sum((residual[None] - jnp.einsum("nol,kl->kno", c, beliefs.mean)) ** 2, axis=-1)
-        return jnp.mean(errors), belief_l2 * jnp.mean(jnp.sum(beliefs.mean**2, axis=-1))
+        return self._score(params, beliefs.mean, s[target], actions[target], s_next[target], belief_l2)

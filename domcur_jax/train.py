@@ -357,8 +357,11 @@ def make_train(
         params = bkf.ModelParams(nets=nets, stats=stats)
         k_order, k_loss = jax.random.split(key)
         swap = jax.random.bernoulli(k_order, shape=(obs.shape[0],))
-        first = lambda x: jnp.where(swap.reshape((-1,) + (1,) * (x.ndim - 2)), x[:, 1], x[:, 0])  # noqa: E731
-        second = lambda x: jnp.where(swap.reshape((-1,) + (1,) * (x.ndim - 2)), x[:, 0], x[:, 1])  # noqa: E731
+
+        def member(x: jax.Array, index: int) -> jax.Array:  # episode `index` of each pair, after the swap
+            flip = swap.reshape((-1,) + (1,) * (x.ndim - 2))
+            return jnp.where(flip, x[:, 1 - index], x[:, index])
+
         keys = jax.random.split(k_loss, obs.shape[0])
         pred = l2 = 0.0
         if config.model.context in ("pair", "both"):
@@ -367,7 +370,7 @@ def make_train(
                     params, co, ca, to, ta, k, config.model.num_beliefs, config.model.num_targets,
                     config.model.belief_l2,
                 )
-            )(first(obs), first(actions), second(obs), second(actions), keys)
+            )(member(obs, 0), member(actions, 0), member(obs, 1), member(actions, 1), keys)
             pred, l2 = pred + p_pred, l2 + p_l2
         if config.model.context in ("gapped", "both"):
             episode_loss = jax.vmap(jax.vmap(
@@ -417,6 +420,7 @@ def make_train(
         buffer = ts.buffer.push(as_pairs(episodes_obs), as_pairs(episodes_actions), pair_valid)
         ts = ts.replace(model=model_params, buffer=buffer)
         ts, loss = model_update(ts, k_model)
+        num_masked = config.num_envs - jnp.sum(valid).astype(jnp.int32)
         n_valid = jnp.maximum(jnp.sum(valid), 1)
         per_episode = lambda x: jnp.sum(jnp.sum(x, axis=0) * valid) / n_valid  # noqa: E731
         r_cur = rollout.eps_pre - rollout.eps_post
@@ -427,12 +431,12 @@ def make_train(
             episode_return=per_episode(reward),
             control_cost=per_episode(rollout.control_cost),
             contact_cost=per_episode(rollout.contact_cost),
-            nonfinite_episodes=config.num_envs - jnp.sum(valid),
+            nonfinite_episodes=num_masked,
         )
         ts = ts.replace(
             rng=rng,
             iteration=ts.iteration + 1,
-            nonfinite_episodes=ts.nonfinite_episodes + config.num_envs - jnp.sum(valid).astype(jnp.int32),
+            nonfinite_episodes=ts.nonfinite_episodes + num_masked,
         )
         return ts, metrics
 
