@@ -37,5 +37,25 @@ def batched(fn: Callable, mode: str, chunk: int = 8) -> Callable:
     if mode == "map":
         return lambda *args: jax.lax.map(lambda xs: fn(*xs), args)
     if mode == "map_vmap":
-        return lambda *args: jax.lax.map(lambda xs: fn(*xs), args, batch_size=chunk)
+        return _map_of_vmap(fn, chunk)
     raise ValueError(f"batching mode {mode!r} must be resolved first; allowed: vmap, map, map_vmap")
+
+
+def _map_of_vmap(fn: Callable, chunk: int) -> Callable:
+    """``lax.map`` over chunks of ``chunk`` environments, ``vmap`` inside each chunk.
+
+    Written out rather than ``lax.map(..., batch_size=chunk)``: that reshapes outputs with
+    a ``-1`` dimension, which fails on the zero-size arrays MJX keeps in ``mjx.Data``.
+    """
+
+    def apply(*args: Any) -> Any:
+        n = jax.tree.leaves(args)[0].shape[0]
+        if n % chunk:
+            raise ValueError(
+                f"map_vmap batching needs the batch ({n}) to be a multiple of env_batching_chunk ({chunk})"
+            )
+        split = lambda x: x.reshape((n // chunk, chunk) + x.shape[1:])  # noqa: E731
+        out = jax.lax.map(lambda xs: jax.vmap(fn)(*xs), jax.tree.map(split, args))
+        return jax.tree.map(lambda y: y.reshape((n,) + y.shape[2:]), out)
+
+    return apply

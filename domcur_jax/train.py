@@ -21,12 +21,16 @@ and belief with ``policy_input="state_belief"``); one model *pass* is
 ceil(num_envs / 2 / model.batch_pairs) gradient steps, i.e. as many episodes as were
 just collected; xi is sampled once per *pair* of episodes (env i and env i + num_envs/2),
 so that the model can be trained with context and targets from different episodes of
-the same xi (``domcur_jax.bkf``); each episode's xi is still a draw from p(xi); the non-learned ``random`` collector still trains the model (so its
-model loss can be compared) but has no policy update.
+the same xi (``domcur_jax.bkf``); each episode's xi is still a draw from p(xi); the
+non-learned ``random`` collector still trains the model (so its model loss can be
+compared) but has no policy update; ``task`` is PPO on the environment's own reward minus
+the control/contact cost (the paper's task-policy baseline, e.g. FetchSlide), with the
+model trained alongside on its data.
 """
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, Callable
 
@@ -39,7 +43,7 @@ from domcur_jax import batching, bkf, ppo, rewards
 from domcur_jax.buffer import EpisodeBuffer, device_memory_bytes, episode_bytes, fit_capacity
 from domcur_jax.normalizer import RunningStats
 
-METHODS = ("domain_curiosity", "curiosity", "random")
+METHODS = ("domain_curiosity", "curiosity", "random", "task")
 POLICY_INPUTS = ("state", "state_belief")
 MODEL_CONTEXTS = ("pair", "gapped", "both")
 
@@ -155,10 +159,18 @@ class Rollout:
     log_probs: jax.Array  # (T, B)
     eps_pre: jax.Array  # (T, B)
     eps_post: jax.Array  # (T, B)
-    control_cost: jax.Array  # (T, B)
-    contact_cost: jax.Array  # (T, B)
+    task_reward: jax.Array  # (T, B) the env's own reward (state.reward)
+    info: dict  # the env's per-step info scalars, each (T, B): control_cost, contact_cost, ...
     done: jax.Array  # (T, B)
     xi: jax.Array  # (B, xi_size)
+
+    @property
+    def control_cost(self) -> jax.Array:
+        return self.info["control_cost"]
+
+    @property
+    def contact_cost(self) -> jax.Array:
+        return self.info["contact_cost"]
 
 
 def make_model(env: Any, config: TrainConfig) -> bkf.BKF:
@@ -237,8 +249,7 @@ def make_collect(
             out = dict(
                 obs=s, policy_inputs=x, actions=action, unit_actions=u, log_probs=log_prob,
                 eps_pre=eps_pre, eps_post=eps_post,
-                control_cost=next_state.info["control_cost"],
-                contact_cost=next_state.info["contact_cost"], done=next_state.done,
+                task_reward=next_state.reward, info=next_state.info, done=next_state.done,
             )
             return (next_state, next_belief), out
 
@@ -300,15 +311,18 @@ def make_train(
         )
         if config.method == "curiosity":
             return rewards.curiosity(r.eps_pre, **common)
+        if config.method == "task":  # the task-policy baseline: PPO on the env's own reward
+            return r.task_reward + rewards.cost_penalty(
+                r.control_cost, r.contact_cost, config.control_cost_coef, config.contact_cost_coef
+            )
         return rewards.domain_curiosity(r.eps_pre, r.eps_post, **common)
 
     def finite_episodes(r: Rollout) -> jax.Array:  # (B,) bool
         def all_finite(x: jax.Array) -> jax.Array:
             return jnp.all(jnp.isfinite(x.reshape(x.shape[0], x.shape[1], -1)), axis=(0, 2))
 
-        return all_finite(r.obs) & all_finite(r.eps_pre) & all_finite(r.eps_post) & all_finite(
-            r.control_cost[..., None]
-        ) & all_finite(r.contact_cost[..., None])
+        checked = [r.obs, r.eps_pre, r.eps_post] + [x[..., None] for x in jax.tree.leaves(r.info)]
+        return functools.reduce(jnp.logical_and, [all_finite(x) for x in checked])
 
     def scrub(r: Rollout, valid: jax.Array) -> Rollout:
         """Zero every entry of masked episodes so no NaN reaches a gradient (0 * NaN = NaN)."""
@@ -320,7 +334,8 @@ def make_train(
             return x
 
         return r.replace(**{
-            f.name: zero_invalid(getattr(r, f.name)) for f in dataclasses.fields(r) if f.name != "xi"
+            f.name: jax.tree.map(zero_invalid, getattr(r, f.name))
+            for f in dataclasses.fields(r) if f.name != "xi"
         })
 
     # --- Algorithm 1, line 16: policy update -----------------------------------------

@@ -40,8 +40,15 @@ class EnvState:
     physics: Any
 
     @classmethod
-    def at_reset(cls, obs: jax.Array, xi: jax.Array, physics: Any, reward: jax.Array | float = 0.0) -> "EnvState":
-        """The state right after a reset: t = 0, not done, zero costs."""
+    def at_reset(
+        cls, obs: jax.Array, xi: jax.Array, physics: Any, reward: jax.Array | float = 0.0,
+        extra_info: tuple[str, ...] = (),
+    ) -> "EnvState":
+        """The state right after a reset: t = 0, not done, zero costs.
+
+        ``extra_info`` names further per-step scalars the environment's ``step`` reports in
+        ``info`` (zero at reset), so the reset and stepped states have one pytree structure.
+        """
         zero = jnp.zeros(())
         return cls(
             obs=obs,
@@ -49,7 +56,7 @@ class EnvState:
             reward=jnp.asarray(reward, jnp.float32),
             done=jnp.zeros((), bool),
             t=jnp.zeros((), jnp.int32),
-            info={"control_cost": zero, "contact_cost": zero},
+            info={"control_cost": zero, "contact_cost": zero, **{k: zero for k in extra_info}},
             physics=physics,
         )
 

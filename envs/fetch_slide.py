@@ -103,6 +103,7 @@ GRIPPER_POS = slice(0, 3)
 GRIPPER_VEL = slice(3, 6)
 PUCK_POS = slice(6, 9)
 PUCK_VEL = slice(9, 12)
+PUCK_MOVED_TOL = 0.005  # m in (x, y): what counts as "the puck moved"
 
 
 @struct.dataclass
@@ -140,7 +141,7 @@ def goal_position(state: EnvState) -> jax.Array:
     return state.physics.goal
 
 
-def puck_moved(state: EnvState, tol: float = 0.005) -> jax.Array:
+def puck_moved(state: EnvState, tol: float = PUCK_MOVED_TOL) -> jax.Array:
     """(...,) bool: the puck is more than ``tol`` m (in x, y) from where it started."""
     displacement = puck_position(state)[..., :2] - state.physics.puck_start[..., :2]
     return jnp.linalg.norm(displacement, axis=-1) > tol
@@ -154,6 +155,8 @@ def is_finite(state: EnvState) -> jax.Array:
 @dataclasses.dataclass(frozen=True)
 class FetchSlide(Env):
     name: str = "fetchslide"
+    # On the CPU, MJX under vmap runs ~10x slower than lax.map (benchmarks/RESULTS.md).
+    preferred_cpu_batching = "map"
     episode_length: int = 50
     dt: float = 0.04
     action_limit: float = 1.0

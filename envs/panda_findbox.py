@@ -72,7 +72,8 @@ Choices where the spec is silent
 - control_cost: Σ a² of the clipped action (before limit shaping), in (rad/s²)².
 - contact_cost: Euclidean norm of each robot–box and robot–table contact force (normal
   and friction, N), summed over contacts and averaged over the substeps of the step.
-  Separate values: ``contact_forces(state)``.
+  ``info["box_contact_force"]`` is the robot–box part alone (what "touched the box"
+  means in summaries). Last-substep values: ``contact_forces(state)``.
 - reward = 0 (no task); done = t ≥ episode_length.
 - Non-finite physics is not repaired or hidden: the state is returned as MJX computes it
   and the training code masks such episodes (DESIGN.md §10). Ordinary (clipped) actions
@@ -121,6 +122,8 @@ ROBOT_GEOMS = (
 @dataclasses.dataclass(frozen=True)
 class PandaFindBox(Env):
     name: str = "findbox"
+    # On the CPU, MJX under vmap runs ~10x slower than lax.map (benchmarks/RESULTS.md).
+    preferred_cpu_batching = "map"
     episode_length: int = 250
     dt: float = 0.02
     action_limit: float = 5.0  # rad/s², desired joint acceleration clip
@@ -213,6 +216,12 @@ class PandaFindBox(Env):
         data = mjx.kinematics(self._mjx_model, state.physics)
         return data.site_xpos[self._ee_site]
 
+    def ee_position_at(self, q: jax.Array) -> jax.Array:
+        """(3,) tool-centre-point position for joint positions ``q (7,)`` (forward kinematics
+        only), e.g. to draw end-effector paths from recorded observations."""
+        data = mjx.make_data(self._mjx_model).replace(qpos=q)
+        return mjx.kinematics(self._mjx_model, data).site_xpos[self._ee_site]
+
     def box_position(self, state: EnvState) -> jax.Array:
         """(3,) world position of the box centre: (ξ_x, ξ_y, box_half_size)."""
         return state.physics.mocap_pos[0]
@@ -242,7 +251,9 @@ class PandaFindBox(Env):
         box_pos = jnp.concatenate([xi.astype(jnp.float32), box_z])
         data = mjx.make_data(self._mjx_model)
         data = data.replace(qpos=q0, mocap_pos=box_pos[None])
-        return EnvState.at_reset(jnp.concatenate([q0, jnp.zeros(NUM_JOINTS)]), xi, physics=data)
+        return EnvState.at_reset(
+            jnp.concatenate([q0, jnp.zeros(NUM_JOINTS)]), xi, physics=data, extra_info=("box_contact_force",)
+        )
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         m = self._mjx_model
@@ -269,17 +280,21 @@ class PandaFindBox(Env):
             d = mjx.fwd_acceleration(m, d)
             d = mjx.solve(m, d)
             d = mjx.euler(m, d)
-            box_force, table_force = self._contact_forces(d)
-            return d, box_force + table_force
+            return d, jnp.stack(self._contact_forces(d))
 
         data, contact = jax.lax.scan(substep, data, jnp.arange(self.substeps, dtype=jnp.float32))
+        box_force, table_force = jnp.mean(contact, axis=0)
         t = state.t + 1
         return state.replace(
             obs=jnp.concatenate([data.qpos, data.qvel]),
             reward=jnp.zeros(()),
             done=t >= self.episode_length,
             t=t,
-            info={"control_cost": jnp.sum(action**2), "contact_cost": jnp.mean(contact)},
+            info={
+                "control_cost": jnp.sum(action**2),
+                "contact_cost": box_force + table_force,
+                "box_contact_force": box_force,
+            },
             physics=data,
         )
 

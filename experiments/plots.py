@@ -13,9 +13,18 @@ import numpy as np  # noqa: E402
 SPOT_COLOURS = ("tab:green", "tab:purple", "tab:orange")
 
 
-def spots_trajectories(env: Any, obs: Any, path: str | Path, count: int = 5, title: str = "") -> Path:
-    """``count`` trajectories of ``obs (T+1, B, 3)`` over the arena, spots and honeypot drawn."""
-    obs = np.asarray(obs)
+def _save(fig: Any, path: str | Path) -> Path:
+    path = Path(path)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def spots_trajectories(env: Any, rollout: Any, path: str | Path, count: int = 5, title: str = "") -> Path:
+    """``count`` trajectories of ``rollout.obs (T+1, B, 3)`` over the arena, spots and
+    honeypot drawn."""
+    obs = np.asarray(rollout.obs)
     fig, ax = plt.subplots(figsize=(5, 5))
     half = env.arena_half_width
     ax.add_patch(plt.Rectangle((-half, -half), 2 * half, 2 * half, fill=False, color="black"))
@@ -30,8 +39,69 @@ def spots_trajectories(env: Any, obs: Any, path: str | Path, count: int = 5, tit
     ax.set_aspect("equal")
     ax.legend(loc="upper right", fontsize=7)
     ax.set_title(title or "SpotsAndHoneypots trajectories")
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
+
+
+def findbox_ee_paths(env: Any, rollout: Any, path: str | Path, count: int = 5, title: str = "") -> Path:
+    """End-effector (tool centre point) paths of ``count`` episodes seen from above, each
+    with its box's outline in the same colour and a cross where it first touched the box
+    (the paper's Fig. 3 view)."""
+    import jax
+
+    obs = np.asarray(rollout.obs)[:, :count]  # (T+1, n, 14)
+    ee = np.asarray(jax.vmap(jax.vmap(env.ee_position_at))(obs[..., :7]))  # (T+1, n, 3)
+    xi = np.asarray(rollout.xi)[:count]
+    touched = np.asarray(rollout.info["box_contact_force"])[:, :count] > 0  # (T, n)
+    half = env.box_half_size
+    fig, ax = plt.subplots(figsize=(5, 5))
+    x_lo, x_hi = env.box_x_range
+    y_lo, y_hi = env.box_y_range
+    ax.add_patch(plt.Rectangle((x_lo - half, y_lo - half), x_hi - x_lo + 2 * half, y_hi - y_lo + 2 * half,
+                               fill=False, ls=":", color="grey", label="box range"))
+    for b in range(ee.shape[1]):
+        colour = f"C{b}"
+        ax.add_patch(plt.Rectangle((xi[b, 0] - half, xi[b, 1] - half), 2 * half, 2 * half,
+                                   fill=False, color=colour, lw=1.5))
+        ax.plot(ee[:, b, 0], ee[:, b, 1], color=colour, lw=1.0)
+        if touched[:, b].any():
+            t = int(touched[:, b].argmax()) + 1
+            ax.plot(ee[t, b, 0], ee[t, b, 1], "x", color=colour, ms=8)
+    ax.plot(ee[0, 0, 0], ee[0, 0, 1], "k.", ms=8, label="start")
+    ax.plot([0], [0], "ks", ms=6, label="robot base")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_aspect("equal")
+    ax.legend(loc="upper left", fontsize=7)
+    ax.set_title(title or "PandaFindBox end-effector paths (x: first box contact)")
+    return _save(fig, path)
+
+
+def fetchslide_puck_paths(env: Any, rollout: Any, path: str | Path, count: int = 5, title: str = "") -> Path:
+    """Puck (solid) and gripper (dashed) paths of ``count`` episodes on the table, from above."""
+    from envs import fetch_slide
+
+    obs = np.asarray(rollout.obs)[:, :count]
+    puck = obs[..., fetch_slide.PUCK_POS]
+    gripper = obs[..., fetch_slide.GRIPPER_POS]
+    xi = np.asarray(rollout.xi)[:count, 0]
+    fig, ax = plt.subplots(figsize=(6, 5))
+    for b in range(obs.shape[1]):
+        colour = f"C{b}"
+        ax.plot(puck[:, b, 0], puck[:, b, 1], color=colour, lw=1.5, label=f"puck, friction {xi[b]:.2f}")
+        ax.plot(gripper[:, b, 0], gripper[:, b, 1], color=colour, lw=0.8, ls="--")
+        ax.plot(puck[0, b, 0], puck[0, b, 1], "o", color=colour, ms=5)
+    ax.plot(gripper[0, 0, 0], gripper[0, 0, 1], "k.", ms=8, label="gripper start")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(loc="best", fontsize=7)
+    ax.set_title(title or "FetchSlide puck (solid) and gripper (dashed) paths")
+    return _save(fig, path)
+
+
+# Figure written by ``experiments.run`` for each environment: (file name, function).
+RUN_FIGURES = {
+    "spots": ("trajectories.png", spots_trajectories),
+    "findbox": ("ee_paths.png", findbox_ee_paths),
+    "fetchslide": ("puck_paths.png", fetchslide_puck_paths),
+}

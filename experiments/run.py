@@ -69,6 +69,7 @@ class Plan:
     out: Path
     resume: bool
     train_config: Any
+    env_overrides: dict = dataclasses.field(default_factory=dict)
 
 
 def _positive(name: str, value: int | None) -> None:
@@ -134,7 +135,7 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
         env_name=env_name, preset_name=preset.name, description=preset.description, method=method,
         seed=seed, iterations=iterations or preset.iterations, eval_episodes=args.eval_episodes,
         eval_steps=args.eval_steps, checkpoint_every=args.checkpoint_every, out=out,
-        resume=bool(args.resume), train_config=train_config,
+        resume=bool(args.resume), train_config=train_config, env_overrides=dict(preset.env_overrides),
     )
 
 
@@ -144,6 +145,7 @@ def _config_record(plan: Plan) -> dict:
     return {
         "env": plan.env_name, "preset": plan.preset_name, "method": plan.method,
         "seed": plan.seed, "iterations": plan.iterations,
+        "env_overrides": plan.env_overrides,
         "train": dataclasses.asdict(plan.train_config),
         "backend": jax.default_backend(), "jax_version": jax.__version__,
     }
@@ -163,7 +165,7 @@ def execute(plan: Plan) -> dict:
     from experiments.summaries import SUMMARIES
 
     compilation_cache.enable()
-    env = envs.make(plan.env_name)
+    env = envs.make(plan.env_name, **plan.env_overrides)
     config = plan.train_config
     print(f"[domcur-jax] env={plan.env_name} method={plan.method} preset={plan.preset_name} "
           f"({plan.description}) iterations={plan.iterations} backend={jax.default_backend()} seed={plan.seed}")
@@ -216,11 +218,9 @@ def execute(plan: Plan) -> dict:
         "final_metrics": metrics,
         "eval_mean_r_cur_per_step": float(np.mean(np.asarray(rollout.eps_pre - rollout.eps_post))),
     }
-    if plan.env_name in SUMMARIES:
-        summary.update(SUMMARIES[plan.env_name](eval_env, rollout.obs))
-    if plan.env_name == "spots":
-        plots.spots_trajectories(eval_env, rollout.obs, plan.out / "trajectories.png",
-                                 title=f"{plan.method} (5 evaluation episodes)")
+    summary.update(SUMMARIES[plan.env_name](eval_env, rollout))
+    figure_name, draw = plots.RUN_FIGURES[plan.env_name]
+    draw(eval_env, rollout, plan.out / figure_name, title=f"{plan.env_name}: {plan.method} (5 evaluation episodes)")
     (plan.out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps({k: v for k, v in summary.items() if k != "final_metrics"}, indent=2))
     print(f"[domcur-jax] run directory: {plan.out}")

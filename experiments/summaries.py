@@ -1,4 +1,8 @@
-"""Per-environment summaries of evaluation rollouts (what ``summary.json`` reports)."""
+"""Per-environment summaries of evaluation rollouts (what ``summary.json`` reports).
+
+Each summary takes the evaluation environment and the ``Rollout`` of the trained policy
+(time-major: ``obs (T+1, B, obs_size)``, per-step ``info`` entries ``(T, B)``).
+"""
 from __future__ import annotations
 
 from typing import Any, Callable
@@ -7,14 +11,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs import fetch_slide
 
-def spots_summary(env: Any, obs: jax.Array) -> dict[str, Any]:
-    """Spot and honeypot statistics of episodes ``obs (T+1, B, 3)``.
+
+def spots_summary(env: Any, rollout: Any) -> dict[str, Any]:
+    """Spot and honeypot statistics.
 
     ``spot_entry_fraction[i]``: fraction of episodes whose position was inside spot i at
     some step; ``all_spots_fraction``: fraction that entered all three;
     ``honeypot_step_fraction``: fraction of all steps (t = 1..T) spent in the honeypot.
     """
+    obs = rollout.obs
     positions = obs[1:, :, :2]
     regions = jax.vmap(jax.vmap(env.region))(positions)  # (T, B)
     entered = jnp.stack([jnp.any(regions == i, axis=0) for i in range(3)], axis=-1)  # (B, 3)
@@ -27,4 +34,53 @@ def spots_summary(env: Any, obs: jax.Array) -> dict[str, Any]:
     }
 
 
-SUMMARIES: dict[str, Callable[[Any, jax.Array], dict[str, Any]]] = {"spots": spots_summary}
+def first_true_step(flags: np.ndarray) -> np.ndarray:
+    """(B,) 1-based index of the first True step of ``flags (T, B)``; 0 where never True."""
+    flags = np.asarray(flags, bool)
+    return np.where(flags.any(axis=0), flags.argmax(axis=0) + 1, 0)
+
+
+def findbox_summary(env: Any, rollout: Any) -> dict[str, Any]:
+    """Box contact statistics.
+
+    ``box_touched_fraction``: fraction of episodes with a robot–box contact force > 0 at
+    some step; ``mean_steps_to_first_contact``: mean over those episodes of the 1-based
+    step of the first such contact (null if none touched); ``table_contact_step_fraction``:
+    fraction of steps with robot–table contact.
+    """
+    box_force = np.asarray(rollout.info["box_contact_force"])  # (T, B)
+    first = first_true_step(box_force > 0)
+    touched = first > 0
+    table_force = np.asarray(rollout.info["contact_cost"]) - box_force
+    return {
+        "box_touched_fraction": float(touched.mean()),
+        "mean_steps_to_first_contact": float(first[touched].mean()) if touched.any() else None,
+        "box_contact_step_fraction": float((box_force > 0).mean()),
+        "table_contact_step_fraction": float((table_force > 1e-6).mean()),
+        "episodes": int(box_force.shape[1]),
+        "steps_per_episode": int(box_force.shape[0]),
+    }
+
+
+def fetchslide_summary(env: Any, rollout: Any) -> dict[str, Any]:
+    """Puck statistics: ``puck_moved_fraction``, the fraction of episodes in which the puck
+    got more than ``fetch_slide.PUCK_MOVED_TOL`` (x, y) from its start at some step, the
+    mean 1-based step at which it first did, and the mean final (x, y) displacement."""
+    puck = np.asarray(rollout.obs[..., fetch_slide.PUCK_POS])  # (T+1, B, 3)
+    displacement = np.linalg.norm(puck[1:, :, :2] - puck[:1, :, :2], axis=-1)  # (T, B)
+    first = first_true_step(displacement > fetch_slide.PUCK_MOVED_TOL)
+    moved = first > 0
+    return {
+        "puck_moved_fraction": float(moved.mean()),
+        "mean_steps_to_puck_moved": float(first[moved].mean()) if moved.any() else None,
+        "mean_final_puck_displacement_m": float(displacement[-1].mean()),
+        "episodes": int(puck.shape[1]),
+        "steps_per_episode": int(puck.shape[0] - 1),
+    }
+
+
+SUMMARIES: dict[str, Callable[[Any, Any], dict[str, Any]]] = {
+    "spots": spots_summary,
+    "findbox": findbox_summary,
+    "fetchslide": fetchslide_summary,
+}

@@ -30,7 +30,7 @@ def call(argv, capsys):
     "argv, expected",
     [
         (["--env", "nope"], "unknown environment 'nope'; allowed: fetchslide, findbox, spots"),
-        (["--env", "spots", "--method", "greedy"], "unknown method 'greedy'; allowed: domain_curiosity, curiosity, random"),
+        (["--env", "spots", "--method", "greedy"], "unknown method 'greedy'; allowed: domain_curiosity, curiosity, random, task"),
         (["--env", "spots", "--preset", "huge"], "unknown preset 'huge'; allowed: auto, cpu, gpu"),
         (["--env", "spots", "--num-envs", "0"], "--num-envs must be a positive integer, got 0"),
         (["--env", "spots", "--num-envs", "7"], "num_envs must be even"),
@@ -38,7 +38,7 @@ def call(argv, capsys):
         (["--env", "spots", "--seed", "x"], "invalid int value"),
         (["--env", "spots", "--bogus"], "unrecognized arguments: --bogus"),
         ([], "--env is required"),
-        (["--env", "findbox"], "no presets for environment 'findbox'"),
+        (["--env", "findbox", "--eval-episodes", "0"], "--eval-episodes must be a positive integer, got 0"),
         (["--resume", "nowhere"], "not a run directory"),
     ],
 )

@@ -19,6 +19,8 @@ class Preset:
     iterations: int
     description: str
     eval_episodes: int = 100
+    # Keyword overrides for ``envs.make`` (the experiment's environment set-up).
+    env_overrides: dict = dataclasses.field(default_factory=dict)
 
 
 def _spots(name: str) -> Preset:
@@ -41,7 +43,70 @@ def _spots(name: str) -> Preset:
     )
 
 
-_BUILDERS = {"spots": _spots}
+# Start pose of the findbox experiments: the hand pointing down 0.1 m above the box's
+# top face height, at the near edge of the box range (tool centre point (0.40, 0, 0.30),
+# found by inverse kinematics of joints 2, 4, 6 from the ready pose). From Franka's ready
+# pose (TCP at z = 0.49) a random policy touched the box in 1 % of episodes and the first
+# GPU domain-curiosity run never found it: it learned to bang the arm on the table.
+FINDBOX_SEARCH_START = {"q_init": (0.0, -0.4186, 0.0, -2.5788, 0.0, 2.1601, 0.7854)}
+
+
+def _findbox(name: str) -> Preset:
+    # The box shows only through contact, so the contact penalty is kept small next to the
+    # curiosity term (c_f = 1e-3 per N); control cost as in the library default. The BKF's
+    # latent is small (xi is 2-D). 50 Hz, 250-step episodes: a CPU iteration of 16 episodes
+    # is 4000 MJX control steps, so the CPU preset is a smoke-scale run only.
+    model = ModelConfig(hidden=(128, 128), latent_size=4, learning_rate=1e-3, batch_pairs=32)
+    # The random collector's sigma is the initial policy's (0.5 x action_limit = 2.5 rad/s²).
+    common = dict(model=model, contact_cost_coef=1e-2, control_cost_coef=1e-3, random_action_std=2.5)
+    if name == "cpu":
+        return Preset(
+            "cpu",
+            TrainConfig(num_envs=16, model_warmup=10, clip_ramp=10, model_epochs=4, buffer_episodes=2000,
+                        ppo=PPOConfig(minibatches=4), **common),
+            iterations=40,
+            description="SMALL CPU run (16 episodes x 40 iterations; a smoke test of the whole "
+                        "pipeline, not the paper's result: use a GPU for that)",
+            eval_episodes=20,
+            env_overrides=FINDBOX_SEARCH_START,
+        )
+    return Preset(
+        "gpu",
+        TrainConfig(num_envs=2048, model_warmup=20, clip_ramp=30, model_epochs=4,
+                    ppo=PPOConfig(minibatches=8, entropy_coef=0.0),
+                    **{**common, "model": dataclasses.replace(model, batch_pairs=128)}),
+        iterations=120,
+        description="GPU run: 2048 parallel episodes x 120 iterations",
+        env_overrides=FINDBOX_SEARCH_START,
+    )
+
+
+def _fetchslide(name: str) -> Preset:
+    # 50-step episodes of a 12-d state; friction shows only while the puck slides, so the
+    # model needs pushes: the initial policy std is large (0.5 of the unit action range).
+    model = ModelConfig(hidden=(128, 128), latent_size=4, learning_rate=1e-3, batch_pairs=32)
+    common = dict(model=model, control_cost_coef=1e-2, contact_cost_coef=0.0, random_action_std=0.5)
+    if name == "cpu":
+        return Preset(
+            "cpu",
+            TrainConfig(num_envs=32, model_warmup=10, clip_ramp=10, model_epochs=4, buffer_episodes=4000,
+                        **common),
+            iterations=60,
+            description="SMALL CPU run (32 episodes x 60 iterations; a smoke test of the whole "
+                        "pipeline, not the paper's result: use a GPU for that)",
+            eval_episodes=20,
+        )
+    return Preset(
+        "gpu",
+        TrainConfig(num_envs=4096, model_warmup=20, clip_ramp=30, model_epochs=4,
+                    ppo=PPOConfig(minibatches=8),
+                    **{**common, "model": dataclasses.replace(model, batch_pairs=128)}),
+        iterations=200,
+        description="GPU run: 4096 parallel episodes x 200 iterations",
+    )
+
+
+_BUILDERS = {"spots": _spots, "findbox": _findbox, "fetchslide": _fetchslide}
 
 
 def available(env_name: str) -> tuple[str, ...]:

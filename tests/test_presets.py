@@ -1,0 +1,26 @@
+"""Every environment has cpu and gpu presets that build; unknown names are one clear error."""
+import pytest
+
+import envs
+from experiments.configs import presets
+
+
+@pytest.mark.parametrize("env_name", envs.names())
+@pytest.mark.parametrize("preset_name", ["cpu", "gpu"])
+def test_presets_build_their_environment_and_config(env_name, preset_name):
+    preset = presets.get(env_name, preset_name)
+    assert preset.name == preset_name and preset.iterations > 0
+    env = envs.make(env_name, **preset.env_overrides)
+    for field, value in preset.env_overrides.items():
+        assert getattr(env, field) == value
+    assert preset.train.num_envs % 2 == 0
+    if preset_name == "cpu":
+        assert preset.train.num_envs <= 256  # minutes on 2 cores, not the paper's scale
+
+
+def test_unknown_preset_or_environment_is_one_clear_error():
+    with pytest.raises(ValueError, match="unknown preset 'huge'; allowed: auto, cpu, gpu"):
+        presets.get("spots", "huge")
+    with pytest.raises(ValueError, match="no presets for environment 'nope'; environments with presets: "
+                                          "fetchslide, findbox, spots"):
+        presets.get("nope")
