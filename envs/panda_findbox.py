@@ -81,12 +81,12 @@ Choices where the spec is silent
 - Solver: Newton, ``solver_iterations`` = 6, ``ls_iterations`` = 8, pyramidal cones,
   dense Jacobian; ``substeps`` = 4 (physics dt 5 ms).
 
-CPU performance note (measured on the 2-core dev machine, JAX 0.10.2, mujoco-mjx 3.17.0): when
-an MJX step sits inside two or more nested loops (e.g. ``lax.map`` over envs of a
-``lax.scan`` over the episode), XLA:CPU's fusion pass can produce code ~15x slower than the
-same step inside one loop (24 vs 378 env steps/s for lax.map over 4 envs of a 25-step scan).
-Running with ``XLA_FLAGS=--xla_disable_hlo_passes=fusion`` removed the slowdown in every case
-tried. Not an issue of this module's code; GPU not affected as far as measured.
+CPU performance note (2-core dev machine, JAX 0.10.2, mujoco-mjx 3.17.0): batch this env with
+``lax.map`` on the CPU (``preferred_cpu_batching``); ``vmap`` is over 10x slower there. An earlier
+measurement found XLA:CPU's fusion pass slowing an MJX step inside nested loops ~15x, fixed by
+``XLA_FLAGS=--xla_disable_hlo_passes=fusion``; with the current rollout (``lax.scan`` of
+``lax.map``) the default flags were faster (3,302 vs 676 env steps/s at 16 envs,
+benchmarks/RESULTS.md), so no flag is set. GPU not affected.
 
 Helpers for plotting and analysis: ``ee_position(state)`` (tool centre point, world, m),
 ``box_position(state)``, ``box_half_size``, ``contact_forces(state)``,

@@ -62,11 +62,11 @@ def _findbox(name: str) -> Preset:
     if name == "cpu":
         return Preset(
             "cpu",
-            TrainConfig(num_envs=16, model_warmup=10, clip_ramp=10, model_epochs=4, buffer_episodes=2000,
+            TrainConfig(num_envs=32, model_warmup=20, clip_ramp=20, model_epochs=4, buffer_episodes=4000,
                         ppo=PPOConfig(minibatches=4), **common),
-            iterations=40,
-            description="SMALL CPU run (16 episodes x 40 iterations; a smoke test of the whole "
-                        "pipeline, not the paper's result: use a GPU for that)",
+            iterations=150,
+            description="SMALL CPU run (32 episodes x 150 iterations, ~10 min on 2 cores; far from "
+                        "the paper's scale: use a GPU for that)",
             eval_episodes=20,
             env_overrides=FINDBOX_SEARCH_START,
         )
