@@ -22,7 +22,6 @@ import sys
 import time
 
 import jax
-import jax.numpy as jnp
 
 import envs
 from domcur_jax import batching, compilation_cache

@@ -16,26 +16,17 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
-USAGE_ERROR = 2
+from experiments.cli import ArgumentParser, UsageError, run_main
 
-
-class UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:  # one line, exit code 2
-        print(f"error: {message}", file=sys.stderr)
-        raise SystemExit(USAGE_ERROR)
 
 
 def build_parser() -> argparse.ArgumentParser:
     from domcur_jax.train import METHODS
     from experiments.configs.presets import PRESET_NAMES
 
-    p = _Parser(
+    p = ArgumentParser(
         prog="python -m experiments.run",
         description="Train an exploration policy with domain curiosity (or a baseline) and evaluate it.",
     )
@@ -228,22 +219,9 @@ def execute(plan: Plan) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        plan = plan_from_args(args)
-    except UsageError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return USAGE_ERROR
-    try:
-        execute(plan)
-    except Exception as error:  # checkpoint mismatch and the like: one clear line
-        from domcur_jax.checkpoint import CheckpointError
+    from domcur_jax.checkpoint import CheckpointError  # a mismatched checkpoint: one clear line
 
-        if isinstance(error, CheckpointError):
-            print(f"error: {error}", file=sys.stderr)
-            return USAGE_ERROR
-        raise
-    return 0
+    return run_main(build_parser(), plan_from_args, execute, argv, execute_errors=(CheckpointError,))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,1 @@
+"""Evaluation of data-collection policies (DESIGN.md §8)."""

@@ -1,0 +1,117 @@
+"""domcur_jax.evaluation.sequence_models: xi identification and the LSTM next-state model.
+
+Synthetic identifiable dynamics: s' = s + dt * xi * a + noise, xi ~ U(-1, 1)^2, actions of
+random sign and magnitude in [0.5, 1.5]. With noise comparable to the signal one transition
+says little about xi and the history says a lot, so errors must fall with t.
+"""
+import jax
+import numpy as np
+import pytest
+
+from domcur_jax.evaluation import sequence_models as sm
+from domcur_jax.evaluation.dataset import TransitionDataset, split
+
+T = 20
+
+
+def synthetic(n, t=T, noise=0.05, dt=0.1, seed=0):
+    rng = np.random.default_rng(seed)
+    xi = rng.uniform(-1, 1, (n, 2))
+    a = rng.uniform(0.5, 1.5, (n, t, 2)) * rng.choice([-1.0, 1.0], (n, t, 2))
+    obs = np.zeros((n, t + 1, 2))
+    obs[:, 0] = rng.normal(size=(n, 2))
+    for k in range(t):
+        obs[:, k + 1] = obs[:, k] + dt * xi * a[:, k] + noise * rng.normal(size=(n, 2))
+    return TransitionDataset(obs.astype(np.float32), a.astype(np.float32), xi.astype(np.float32))
+
+
+@pytest.fixture(scope="module")
+def data():
+    return split(synthetic(512), 0.75, jax.random.PRNGKey(0))
+
+
+@pytest.fixture(scope="module")
+def identifier(data):
+    config = sm.IdentifierConfig(pre_hidden=(32, 32, 32), post_hidden=(32, 32), steps=400, learning_rate=3e-3)
+    return sm.train_identifier(data[0], config)
+
+
+@pytest.fixture(scope="module")
+def next_state(data):
+    config = sm.NextStateConfig(pre_hidden=(32,), lstm_size=16, post_hidden=(32, 32), steps=400, learning_rate=3e-3)
+    return sm.train_next_state(data[0], config)
+
+
+def test_identifier_beats_guessing_the_mean_and_improves_with_samples(data, identifier):
+    train, held_out = data
+    curve = sm.identification_error(identifier, held_out)
+    baseline = sm.mean_prediction_error(train, held_out)
+    assert curve.shape == (T,) and np.isfinite(curve).all()
+    assert sm.error_after(curve, 10) < 0.5 * baseline, (curve, baseline)
+    assert curve[-1] < 0.6 * curve[0] and curve[4] < curve[0] and curve[-1] < curve[4], curve
+    assert np.isfinite(identifier.losses).all() and identifier.losses[-20:].mean() < identifier.losses[:20].mean()
+
+
+def test_identifier_estimate_at_t_uses_transitions_up_to_t_only(data, identifier):
+    ds = data[1].take(np.arange(8))
+    k = 6
+    obs = np.array(ds.obs)
+    obs[:, k + 1] += 3.0  # s'_k: changes transition k (and k+1)
+    before, after = sm.predict_xi(identifier, ds), sm.predict_xi(identifier, ds.replace(obs=obs))
+    np.testing.assert_array_equal(before[:, :k], after[:, :k])
+    assert np.abs(before[:, k] - after[:, k]).max() > 1e-4
+
+
+def test_identification_error_is_the_weighted_episode_mean(data, identifier):
+    ds = data[1].take(np.arange(6))
+    w = np.array([0.0, 1.0, 2.0, 0.5, 0.0, 3.0], np.float32)
+    dist = np.linalg.norm(sm.predict_xi(identifier, ds) - np.asarray(ds.xi)[:, None], axis=-1)
+    np.testing.assert_allclose(sm.identification_error(identifier, ds.replace(weights=w)),
+                               np.average(dist, axis=0, weights=w), rtol=1e-5)
+    np.testing.assert_allclose(sm.identification_error(identifier, ds), dist.mean(0), rtol=1e-5)
+
+
+def test_error_after_counts_samples():
+    curve = np.arange(10.0, 0.0, -1.0)
+    assert sm.error_after(curve, 1) == 10.0 and sm.error_after(curve, 10) == 1.0
+    for n in (0, 11):
+        with pytest.raises(ValueError, match="1 <= n <= T = 10"):
+            sm.error_after(curve, n)
+    assert sm.prediction_error_after(curve, 0) == 10.0 and sm.prediction_error_after(curve, 9) == 1.0
+    with pytest.raises(ValueError, match="0 <= n <= T - 1 = 9"):
+        sm.prediction_error_after(curve, 10)
+
+
+def test_next_state_prediction_never_sees_the_transition_it_predicts(data, next_state):
+    ds = data[1].take(np.arange(8))
+    k = 6
+    obs = np.array(ds.obs)
+    obs[:, k + 1] += 3.0  # s'_k: the target of step k, the start of step k+1
+    before = sm.predict_next_state(next_state, ds)
+    after = sm.predict_next_state(next_state, ds.replace(obs=obs))
+    np.testing.assert_array_equal(before[:, : k + 1], after[:, : k + 1])
+    assert np.abs(before[:, k + 1] - after[:, k + 1]).max() > 1e-4
+    # the error curve moves only from step k on (k: its target changed)
+    c_before = sm.next_state_error(next_state, ds)
+    c_after = sm.next_state_error(next_state, ds.replace(obs=obs))
+    np.testing.assert_array_equal(c_before[:k], c_after[:k])
+
+
+def test_next_state_model_learns_from_history(data, next_state):
+    train, held_out = data
+    curve = sm.next_state_error(next_state, held_out)
+    assert curve.shape == (T,) and np.isfinite(curve).all()
+    # t = 0: no history, the best guess is no mean change (error ~ 1 in normalised units)
+    assert curve[0] > 0.8, curve
+    assert curve[5:].mean() < 0.7 * curve[0], curve
+    same = sm.next_state_error(next_state, held_out, delta_stats=sm.delta_statistics(train))
+    np.testing.assert_allclose(same, curve, rtol=1e-3, atol=1e-6)
+
+
+def test_configs_refuse_nonsense():
+    with pytest.raises(ValueError, match="steps must be a positive integer"):
+        sm.IdentifierConfig(steps=0)
+    with pytest.raises(ValueError, match="weight_decay must be >= 0"):
+        sm.NextStateConfig(weight_decay=-1.0)
+    with pytest.raises(ValueError, match="pre_hidden"):
+        sm.IdentifierConfig(pre_hidden=(16, 0))
