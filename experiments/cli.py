@@ -19,6 +19,10 @@ class ArgumentParser(argparse.ArgumentParser):
         raise SystemExit(USAGE_ERROR)
 
 
+def _one_line(error: BaseException) -> str:
+    return " ".join(str(error).split())
+
+
 def run_main(
     parser: argparse.ArgumentParser,
     plan_from_args: Callable[[argparse.Namespace], Any],
@@ -31,11 +35,11 @@ def run_main(
     try:
         plan = plan_from_args(args)
     except UsageError as error:
-        print(f"error: {error}", file=sys.stderr)
+        print(f"error: {_one_line(error)}", file=sys.stderr)
         return USAGE_ERROR
     try:
         execute(plan)
     except execute_errors as error:
-        print(f"error: {error}", file=sys.stderr)
+        print(f"error: {_one_line(error)}", file=sys.stderr)
         return USAGE_ERROR
     return 0

@@ -105,3 +105,55 @@ RUN_FIGURES = {
     "findbox": ("ee_paths.png", findbox_ee_paths),
     "fetchslide": ("puck_paths.png", fetchslide_puck_paths),
 }
+
+
+# --- evaluation figures ---
+
+
+def spots_transitions(env: Any, s: Any, s_next: Any, path: str | Path, count: int = 300, title: str = "") -> Path:
+    """Independent transitions (e.g. the Uniform collector's): ``count`` segments from s to s'
+    (positions of ``s``, ``s_next`` (M, >=2), a dot at each start) over the arena."""
+    s = np.asarray(s).reshape(-1, np.shape(s)[-1])[:count]
+    s_next = np.asarray(s_next).reshape(-1, np.shape(s_next)[-1])[:count]
+    fig, ax = plt.subplots(figsize=(5, 5))
+    half = env.arena_half_width
+    ax.add_patch(plt.Rectangle((-half, -half), 2 * half, 2 * half, fill=False, color="black"))
+    for i, centre in enumerate(np.asarray(env.spot_centres)):
+        ax.add_patch(plt.Circle(centre, env.spot_radius, color=SPOT_COLOURS[i], alpha=0.35, label=f"spot {i}"))
+    ax.add_patch(plt.Circle(np.asarray(env.honeypot_centre), env.honeypot_radius, color="gold", alpha=0.5,
+                            label="honeypot"))
+    for a, b in zip(s, s_next):
+        ax.plot([a[0], b[0]], [a[1], b[1]], color="C0", lw=0.8, alpha=0.7)
+    ax.plot(s[:, 0], s[:, 1], "k.", ms=2)
+    ax.set_xlim(-half - 0.5, half + 0.5)
+    ax.set_ylim(-half - 0.5, half + 0.5)
+    ax.set_aspect("equal")
+    ax.legend(loc="upper right", fontsize=7)
+    ax.set_title(title or f"SpotsAndHoneypots: {len(s)} independent transitions")
+    return _save(fig, path)
+
+
+def error_curves(curves: dict, path: str | Path, xlabel: str, ylabel: str, title: str = "",
+                 baseline: float | None = None, baseline_label: str = "", logx: bool = False,
+                 logy: bool = False, mark: float | None = None) -> Path:
+    """One curve per entry of ``curves`` {label: (x, mean, spread)} with a shaded +-spread band;
+    optional horizontal ``baseline`` and a vertical dotted line at ``mark``."""
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for i, (label, (x, mean, spread)) in enumerate(curves.items()):
+        x, mean, spread = np.asarray(x), np.asarray(mean, float), np.asarray(spread, float)
+        ax.plot(x, mean, color=f"C{i}", lw=1.5, label=label, marker="o" if len(x) <= 12 else None, ms=4)
+        if np.any(spread > 0):
+            ax.fill_between(x, mean - spread, mean + spread, color=f"C{i}", alpha=0.2, lw=0)
+    if baseline is not None:
+        ax.axhline(baseline, color="grey", ls="--", lw=1.0, label=baseline_label or None)
+    if mark is not None:
+        ax.axvline(mark, color="grey", ls=":", lw=1.0)
+    if logx:
+        ax.set_xscale("log")
+    if logy:
+        ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=7, loc="best")
+    return _save(fig, path)

@@ -1,0 +1,195 @@
+"""experiments.evaluate: bad input, the evaluator adapters for independent transitions, and a
+tiny end-to-end spots evaluation (policies trained by the tool itself, then reused with --runs)."""
+import csv
+import dataclasses
+import json
+import math
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from domcur_jax.evaluation import collectors as C
+from domcur_jax.evaluation import sequence_models as sm
+from domcur_jax.evaluation.dataset import TransitionDataset
+from experiments import evaluate
+
+TINY = ["--env", "spots", "--episodes", "16", "--evaluator-steps", "3", "--train-iterations", "1",
+        "--train-num-envs", "8"]
+
+
+def call(argv, capsys):
+    try:
+        code = evaluate.main(argv)
+    except SystemExit as exit_:  # argparse errors
+        code = exit_.code
+    captured = capsys.readouterr()
+    return code, captured.err.strip()
+
+
+def fake_run(path, **changes):
+    """A run directory with a config.json (no checkpoint) as experiments.run writes it."""
+    from experiments import run
+
+    plan = run.plan_from_args(run.build_parser().parse_args(["--env", "spots", "--out", str(path)]))
+    record = run._config_record(plan)
+    record.update(changes)
+    path.mkdir(parents=True)
+    (path / "config.json").write_text(json.dumps(record))
+    return path
+
+
+@pytest.mark.parametrize(
+    "argv, expected",
+    [
+        ([], "--env is required; allowed: fetchslide, findbox, spots"),
+        (["--env", "nope"], "unknown environment 'nope'; allowed: fetchslide, findbox, spots"),
+        (["--env", "spots", "--preset", "huge"], "unknown preset 'huge'; allowed: auto, cpu, gpu"),
+        (["--env", "spots", "--seeds", "0"], "--seeds must be a positive integer, got 0"),
+        (["--env", "spots", "--episodes", "2"], "--episodes must be >= 4"),
+        (["--env", "spots", "--evaluator-steps", "-1"], "--evaluator-steps must be a positive integer"),
+        (["--env", "spots", "--episodes", "x"], "invalid int value"),
+        (["--env", "spots", "--collectors", "greedy"], "unknown collector(s) greedy for spots; allowed: random_1"),
+        (["--env", "spots", "--collectors", "random_10"], "--collectors must include 'uniform'"),
+        (["--env", "fetchslide", "--collectors", "uniform"], "unknown collector(s) uniform for fetchslide"),
+        (["--env", "spots", "--runs", "nowhere"], "--runs nowhere: not a run directory (no config.json)"),
+        (["--env", "spots", "--train-num-envs", "7"], "training domain_curiosity: num_envs must be even"),
+        (["--env", "spots", "--bogus"], "unrecognized arguments: --bogus"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(argv, expected, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, err = call(argv, capsys)
+    assert code == 2
+    assert err.startswith("error: ") and expected in err and "\n" not in err, err
+    assert os.listdir(tmp_path) == []
+
+
+def test_bad_run_directories_are_refused(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    spots_run = fake_run(tmp_path / "spots-run")
+    before = sorted(os.listdir(tmp_path))
+    code, err = call(["--env", "fetchslide", "--runs", str(spots_run)], capsys)
+    assert code == 2 and f"--runs {spots_run} is a 'spots' run, but --env is 'fetchslide'" in err
+    random_run = fake_run(tmp_path / "random-run", method="random")
+    code, err = call(["--env", "spots", "--runs", str(random_run)], capsys)
+    assert code == 2 and "trained method 'random'; for spots the evaluated policies are: domain_curiosity, curiosity" in err
+    code, err = call(["--env", "spots", "--runs", str(spots_run)], capsys)
+    assert code == 2 and "no checkpoint" in err and "\n" not in err
+    moved = fake_run(tmp_path / "moved-run", env_overrides={"episode_length": 50})
+    code, err = call(["--env", "spots", "--runs", str(moved)], capsys)
+    assert code == 2 and "was trained with env overrides {'episode_length': 50}" in err
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "notes.txt").write_text("keep")
+    code, err = call(["--env", "spots", "--out", str(tmp_path / "full")], capsys)
+    assert code == 2 and "exists and is not empty" in err
+    assert sorted(os.listdir(tmp_path)) == sorted(before + ["random-run", "moved-run", "full"])
+    assert os.listdir(tmp_path / "full") == ["notes.txt"]
+
+
+def test_train_config_round_trips_through_config_json():
+    from experiments.configs import presets
+
+    config = dataclasses.replace(presets.get("findbox", "gpu").train, method="curiosity")
+    record = json.loads(json.dumps(dataclasses.asdict(config)))
+    assert evaluate.train_config_from_record(record) == config
+
+
+# --- the independent-transition adapters equal sequence_models on chained data ------------
+
+
+def _chained_as_pairs(ds):
+    obs = np.asarray(ds.obs)
+    return C.IndependentTransitions(obs=obs[:, :-1], actions=ds.actions, next_obs=obs[:, 1:], xi=ds.xi,
+                                    weights=ds.weights)
+
+
+def test_pair_adapters_match_sequence_models_on_chained_data():
+    import envs
+
+    ds = C.collect_random(envs.make("spots", episode_length=12), 10.0, 12, jax.random.PRNGKey(0))
+    ds = ds.replace(weights=np.linspace(0.5, 1.5, 12).astype(np.float32))
+    pairs = _chained_as_pairs(ds)
+    id_config = sm.IdentifierConfig(steps=4, batch_size=8, input_noise=0.1, seed=3)
+    a, b = sm.train_identifier(ds, id_config), evaluate._train_identifier_pairs(pairs, id_config)
+    np.testing.assert_allclose(a.losses, b.losses, rtol=1e-5)
+    np.testing.assert_allclose(sm.identification_error(a, ds), evaluate.identification_curve(b, pairs), rtol=1e-5)
+    ns_config = sm.NextStateConfig(steps=4, batch_size=8, input_noise=0.1, seed=3)
+    a, b = sm.train_next_state(ds, ns_config), evaluate._train_next_state_pairs(pairs, ns_config)
+    np.testing.assert_allclose(a.losses, b.losses, rtol=1e-5)
+    common = sm.delta_statistics(ds)
+    mine = evaluate.delta_stats_of(pairs)
+    np.testing.assert_allclose(mine.mean, common.mean, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(mine.var, common.var, rtol=1e-5)
+    np.testing.assert_allclose(sm.next_state_error(a, ds, common), evaluate.next_state_curve(b, pairs, common),
+                               rtol=1e-4)
+    np.testing.assert_allclose(sm.next_state_error(a, ds), evaluate.next_state_curve(a, ds, a.delta_stats), rtol=1e-4)
+    per_dim = [evaluate.next_state_curve(a, ds, common, dims=[k]) for k in range(3)]
+    np.testing.assert_allclose(np.mean(per_dim, axis=0), evaluate.next_state_curve(a, ds, common), rtol=1e-5)
+    assert isinstance(ds, TransitionDataset)
+
+
+# --- end to end --------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def evaluated(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval") / "spots"
+    assert evaluate.main(TINY + ["--out", str(out), "--seeds", "2"]) == 0
+    return out
+
+
+def test_end_to_end_spots_writes_tables_figures_and_results(evaluated):
+    out = evaluated
+    names = [n for n, _ in evaluate.COLLECTORS["spots"]]
+    for name in ["table1_xi_error.md", "table1_xi_error.csv", "table2_next_state.md", "table2_next_state.csv",
+                 "bayes_loglik.png", "bayes_loglik.csv", "xi_error_vs_t.png", "next_state_error_vs_t.png",
+                 "results.json"] + [f"trajectories_{n}.png" for n in names]:
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    for method in ("domain_curiosity", "curiosity"):  # trained here, once
+        assert (out / "runs" / f"spots-{method}" / "config.json").is_file()
+    results = json.loads((out / "results.json").read_text())
+    assert results["settings"]["episodes"] == 16 and results["settings"]["seeds"] == 2
+    assert results["settings"]["sequence_steps"] == 100 and results["settings"]["episode_length"] == 500
+    assert results["xi_error_after_samples"] == 50 and results["next_state_error_after_samples"] == 50
+    assert results["bayes_ns"] == [10, 20, 50, 100, 200, 500] and results["reference"] == "uniform"
+    assert all(p["trained_here"] and p["iteration"] == 1 for p in results["policies"].values())
+    for name in names:
+        rec = results["per_collector"][name]
+        assert len(rec["xi_error_after"]) == 2 and all(math.isfinite(v) for v in rec["xi_error_after"])
+        assert np.shape(rec["xi_error_vs_t"]) == (2, 100) and np.shape(rec["next_state_error_vs_t"]) == (2, 100)
+        assert rec["xi_error_after"][0] == rec["xi_error_vs_t"][0][49]
+        assert rec["next_state_error_after"][1] == rec["next_state_error_vs_t"][1][50]
+        assert np.shape(rec["bayes_loglik"]) == (2, 6) and np.all(np.isfinite(rec["bayes_loglik"]))
+        t1 = results["table1"][name]
+        assert t1["mean"] == pytest.approx(np.mean(rec["xi_error_after"]))
+        assert t1["std"] == pytest.approx(np.std(rec["xi_error_after"], ddof=1))
+    # the Bayes posterior learns from Uniform data: more samples, more log-likelihood
+    uniform = np.mean(results["per_collector"]["uniform"]["bayes_loglik"], axis=0)
+    assert uniform[-1] > uniform[0]
+    rows = list(csv.DictReader(open(out / "table1_xi_error.csv")))
+    assert [r["collector"] for r in rows] == names + ["mean_guess"]
+    assert all(r["seeds"] == "2" and len(r["values"].split(";")) == 2 for r in rows)
+    md = (out / "table2_next_state.md").read_text()
+    assert "| Uniform (reference) |" in md and "| Domain curiosity |" in md and "±" in md
+
+
+def test_runs_are_reused_instead_of_trained(evaluated, tmp_path, capsys):
+    runs = [str(evaluated / "runs" / f"spots-{m}") for m in ("curiosity", "domain_curiosity")]
+    out = tmp_path / "again"
+    argv = ["--env", "spots", "--runs", *runs, "--out", str(out), "--seeds", "1", "--episodes", "8",
+            "--evaluator-steps", "2", "--episode-length", "60", "--collectors", "uniform", "domain_curiosity"]
+    assert evaluate.main(argv) == 0
+    assert not (out / "runs").exists()
+    results = json.loads((out / "results.json").read_text())
+    assert results["collectors"] == ["uniform", "domain_curiosity"]
+    assert results["policies"]["domain_curiosity"]["trained_here"] is False
+    assert results["policies"]["domain_curiosity"]["iteration"] == 1
+    assert "curiosity" not in results["policies"]  # given but not chosen: ignored, said so
+    assert any("not among the chosen collectors" in n for n in results["notes"])
+    assert results["settings"]["sequence_steps"] == 60 and results["bayes_ns"] == [10, 20, 50]
+    assert np.shape(results["per_collector"]["uniform"]["xi_error_vs_t"]) == (1, 60)
+    # a non-empty --out is refused, pointing at the runs to reuse
+    code, err = call(["--env", "spots", "--out", str(evaluated)], capsys)
+    assert code == 2 and f"--runs {evaluated / 'runs'}/*" in err
