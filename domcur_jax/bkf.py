@@ -215,16 +215,21 @@ class BKF:
 
     def _score(
         self, params: ModelParams, means: jax.Array, s: jax.Array, a: jax.Array, s_next: jax.Array,
-        belief_l2: float,
+        belief_l2: float, mask: jax.Array | None = None,
     ) -> tuple[jax.Array, jax.Array]:
         """Eq. 6 terms for beliefs ``means (K, latent)`` on targets ``(N, ...)``.
+
+        ``mask (K, N)``, if given, selects the (belief, target) pairs that are scored.
 
         f is affine in mu, so all K x N predictions are one einsum over the N heads.
         """
         b, c = self.prediction_head(params, s, a)
         residual = params.stats.delta.normalize(s_next - s) - b  # (N, obs)
         errors = jnp.sum((residual[None] - jnp.einsum("nol,kl->kno", c, means)) ** 2, axis=-1)
-        return jnp.mean(errors), belief_l2 * jnp.mean(jnp.sum(means**2, axis=-1))
+        l2 = belief_l2 * jnp.mean(jnp.sum(means**2, axis=-1))
+        if mask is None:
+            return jnp.mean(errors), l2
+        return jnp.sum(mask * errors) / jnp.maximum(jnp.sum(mask), 1.0), l2
 
     def pair_loss(
         self,
@@ -273,3 +278,28 @@ class BKF:
         s, s_next = obs[:-1], obs[1:]
         beliefs = self.filter_sequence(params, s[context], actions[context], s_next[context])
         return self._score(params, beliefs.mean, s[target], actions[target], s_next[target], belief_l2)
+
+    def causal_loss(
+        self, params: ModelParams, obs: jax.Array, actions: jax.Array, key: jax.Array,
+        num_beliefs: int, num_targets: int, belief_l2: float,
+    ) -> tuple[jax.Array, jax.Array]:
+        """Eq. 6 within one episode, every target scored only with beliefs from its past.
+
+        Target n = (s_n, a_n, s_{n+1}) is scored with the beliefs phi_t, t <= n, built from
+        transitions 0..t-1. Those transitions end at s_t, t <= n, which the prediction
+        sees as its input anyway, so no belief has seen the target's outcome s_{n+1} (the
+        noise draw the reward must not be able to explain). This is the densest
+        leak-free split: every transition is context for the later ones and a target for
+        the earlier ones, so information that shows up a few times in an episode (a
+        spot revisited by a random walk) is learned without needing both episodes of a
+        pair to show it.
+        """
+        steps = actions.shape[0]
+        num_beliefs = min(num_beliefs, steps + 1)
+        num_targets = min(num_targets, steps)
+        k_belief, k_target = jax.random.split(key)
+        beliefs = self.filter_sequence(params, obs[:-1], actions, obs[1:])
+        t = jax.random.permutation(k_belief, steps + 1)[:num_beliefs]
+        n = jax.random.permutation(k_target, steps)[:num_targets]
+        mask = (t[:, None] <= n[None, :]).astype(jnp.float32)
+        return self._score(params, beliefs.mean[t], obs[:-1][n], actions[n], obs[1:][n], belief_l2, mask)

@@ -25,7 +25,13 @@ the same xi (``domcur_jax.bkf``); each episode's xi is still a draw from p(xi); 
 non-learned ``random`` collector still trains the model (so its model loss can be
 compared) but has no policy update; ``task`` is PPO on the environment's own reward minus
 the control/contact cost (the paper's task-policy baseline, e.g. FetchSlide), with the
-model trained alongside on its data.
+model trained alongside on its data. The policy samples u unbounded (PPO's log-probs use
+it); the env gets, the model is scored on and the buffer keeps a = action_limit *
+clip(u, -1, 1), the action that was applied. Feeding the model the unclipped action was a
+bug with a large effect: on spots most of r_cur came from steps with |u| >> 1 (the model
+cannot predict a move it was told was 4x longer than the one made, and the belief update
+"explained" part of it), and on findbox the policy swung the arm at out-of-range
+accelerations; with the fix the findbox GPU run went from 0 % to 54-68 % box touched.
 """
 from __future__ import annotations
 
@@ -45,7 +51,7 @@ from domcur_jax.normalizer import RunningStats
 
 METHODS = ("domain_curiosity", "curiosity", "random", "task")
 POLICY_INPUTS = ("state", "state_belief")
-MODEL_CONTEXTS = ("pair", "gapped", "both")
+MODEL_CONTEXTS = ("pair", "gapped", "both", "causal")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,7 +67,8 @@ class ModelConfig:
     num_targets: int = 128  # target transitions per belief (subsampled n; all if >= T)
     belief_l2: float = 1e-3  # beta
     # Where Eq. 6 takes context and targets from: "pair" (two episodes of one xi),
-    # "gapped" (one episode, interleaved with gaps) or "both" (the sum).
+    # "gapped" (one episode, interleaved with gaps), "both" (pair + gapped) or "causal"
+    # (one episode, each target scored with the beliefs built before it; bkf.causal_loss).
     context: str = "pair"
 
 
@@ -154,7 +161,7 @@ class Rollout:
 
     obs: jax.Array  # (T+1, B, obs_size)
     policy_inputs: jax.Array  # (T, B, input_size)
-    actions: jax.Array  # (T, B, action_size) env actions a
+    actions: jax.Array  # (T, B, action_size) applied env actions a = limit * clip(u, -1, 1)
     unit_actions: jax.Array  # (T, B, action_size) sampled u, a = action_limit * u
     log_probs: jax.Array  # (T, B)
     eps_pre: jax.Array  # (T, B)
@@ -241,7 +248,11 @@ def make_collect(
                 log_prob = jnp.zeros(num_envs)
             else:
                 u, log_prob = ppo.sample_action(ts.policy, config.ppo, x, step_key)  # line 8
-            action = env.action_limit * u
+            # The env clips actions to its limits; the model (and the buffer) must see the
+            # action that was applied, or it is scored on - and the policy rewarded for -
+            # transitions with out-of-range actions it cannot have learned (an exploit
+            # found on spots: r_cur came mostly from |u| >> 1 steps). PPO keeps the raw u.
+            action = env.action_limit * jnp.clip(u, -1.0, 1.0)
             next_state = env_step(state, action)  # line 10
             s, s_next = state.obs, next_state.obs
             # lines 9, 11, 12: pre-update error, belief update, post-update error
@@ -393,6 +404,14 @@ def make_train(
                 in_axes=(0, 0, None)))
             g_pred, g_l2 = episode_loss(obs, actions, keys)  # (P, 2)
             pred, l2 = pred + jnp.mean(g_pred, axis=1), l2 + jnp.mean(g_l2, axis=1)
+        if config.model.context == "causal":
+            episode_loss = jax.vmap(jax.vmap(
+                lambda o, a, k: model.causal_loss(
+                    params, o, a, k, config.model.num_beliefs, config.model.num_targets,
+                    config.model.belief_l2,
+                ), in_axes=(0, 0, None)))
+            c_pred, c_l2 = episode_loss(obs, actions, keys)  # (P, 2)
+            pred, l2 = pred + jnp.mean(c_pred, axis=1), l2 + jnp.mean(c_l2, axis=1)
         total = jnp.sum(weights * (pred + l2)) / jnp.maximum(jnp.sum(weights), 1.0)
         return total, jnp.sum(weights * pred) / jnp.maximum(jnp.sum(weights), 1.0)
 

@@ -117,6 +117,35 @@ def test_gapped_loss_keeps_targets_away_from_context(params, seed):
     assert np.isfinite(float(pred))
 
 
+def test_causal_loss_scores_each_target_only_with_beliefs_from_its_past(params):
+    """Against a direct double loop: target n with beliefs phi_0..phi_n (built from
+    transitions 0..t-1), never a belief that has seen transition n or later."""
+    model = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16))
+    steps = 12
+    obs = jax.random.normal(jax.random.PRNGKey(3), (steps + 1, 3))
+    actions = jax.random.normal(jax.random.PRNGKey(4), (steps, 2))
+    pred, l2 = model.causal_loss(params, obs, actions, jax.random.PRNGKey(5), 64, 64, 1e-3)
+    beliefs = model.filter_sequence(params, obs[:-1], actions, obs[1:])
+    errors, means = [], []
+    for n in range(steps):
+        for t in range(n + 1):
+            belief = bkf.Belief(mean=beliefs.mean[t], var=beliefs.var[t])
+            errors.append(float(model.prediction_error(params, belief, obs[n], actions[n], obs[n + 1])))
+    np.testing.assert_allclose(float(pred), np.mean(errors), rtol=1e-5)
+    np.testing.assert_allclose(float(l2), 1e-3 * float(jnp.mean(jnp.sum(beliefs.mean**2, axis=-1))), rtol=1e-5)
+    # A target's outcome never reaches the beliefs it is scored with: changing the last
+    # state (the outcome of the last target only) moves the loss only through residuals.
+    moved = obs.at[-1].add(5.0)
+    grad = jax.grad(lambda o: model.causal_loss(params, o, actions, jax.random.PRNGKey(5), 64, 64, 0.0)[0])
+    g_direct = grad(moved)[-1]
+    b, c = model.prediction_head(params, moved[-2], actions[-1])
+    residuals = jnp.stack([
+        params.stats.delta.normalize(moved[-1] - moved[-2]) - b - c @ beliefs.mean[t] for t in range(steps)
+    ])
+    expected = 2 * jnp.sum(residuals, axis=0) / len(errors) / params.stats.delta.std
+    np.testing.assert_allclose(g_direct, expected, rtol=1e-4, atol=1e-6)
+
+
 def _train(model, params, context_obs, context_act, target_obs, target_act, steps, lr=3e-3, batch=32):
     optimizer = optax.adam(lr)
 

@@ -70,12 +70,32 @@ def test_vmap_over_seeds_matches_separate_calls(train_fns):
         assert float(metrics["model_loss"][i]) == pytest.approx(float(history[-1]["model_loss"]), rel=1e-3)
 
 
-@pytest.mark.parametrize("context", ["gapped", "both"])
+@pytest.mark.parametrize("context", ["gapped", "both", "causal"])
 def test_other_model_contexts_train(context):
     config = dataclasses.replace(CONFIG, model=dataclasses.replace(CONFIG.model, context=context))
     _, history = run(make_train(ENV, config), 0, 6)
     losses = [float(m["model_loss"]) for m in history]
     assert np.all(np.isfinite(losses)) and np.mean(losses[-2:]) < losses[0]
+
+
+def test_model_and_buffer_see_the_applied_clipped_action():
+    """The policy's raw samples exceed the env's limit; the env clips them, and the model
+    must be given (and the buffer must keep) the action that was applied."""
+    from domcur_jax.train import make_collect
+
+    config = dataclasses.replace(CONFIG, ppo=dataclasses.replace(CONFIG.ppo, init_std=3.0))
+    init_fn, train_step = make_train(ENV, config)
+    ts = init_fn(jax.random.PRNGKey(0))
+    rollout = jax.jit(make_collect(ENV, config))(ts, jax.random.PRNGKey(1))
+    assert float(jnp.max(jnp.abs(rollout.unit_actions))) > 2.0  # raw samples beyond the limit
+    np.testing.assert_allclose(rollout.actions, ENV.action_limit * jnp.clip(rollout.unit_actions, -1, 1))
+    np.testing.assert_allclose(rollout.control_cost, jnp.sum(rollout.actions**2, axis=-1), rtol=1e-5)
+    # The position moved by exactly dt * applied action (away from the walls).
+    moved = rollout.obs[1:, :, :2] - rollout.obs[:-1, :, :2]
+    inside = jnp.all(jnp.abs(rollout.obs[1:, :, :2]) < ENV.arena_half_width - 1e-3, axis=-1)
+    np.testing.assert_allclose(moved[inside], ENV.dt * rollout.actions[inside], atol=1e-5)
+    ts, _ = train_step(ts)
+    assert float(jnp.max(jnp.abs(ts.buffer.actions))) <= ENV.action_limit
 
 
 @dataclasses.dataclass(frozen=True)

@@ -239,10 +239,9 @@ def collect_policy(env: Any, config: Any, ts: Any, num_episodes: int, key: jax.A
     collect = jax.jit(make_collect(env, config, batch_size))
 
     def run_chunk(k, _):
-        r = collect(ts, k)
-        actions = jnp.clip(r.actions, -env.action_limit, env.action_limit)
+        r = collect(ts, k)  # r.actions are the applied (clipped) actions
         bm = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731
-        return bm(r.obs), bm(actions), r.xi, jax.tree.map(bm, r.info)
+        return bm(r.obs), bm(r.actions), r.xi, jax.tree.map(bm, r.info)
 
     obs, actions, xi, info = _chunked(run_chunk, num_episodes, batch_size, key)
     return _to_dataset(obs, actions, xi, info, return_info)
