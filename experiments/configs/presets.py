@@ -75,8 +75,12 @@ def _findbox(name: str) -> Preset:
         TrainConfig(num_envs=2048, model_warmup=20, clip_ramp=30, model_epochs=4,
                     ppo=PPOConfig(minibatches=8, entropy_coef=0.0),
                     **{**common, "model": dataclasses.replace(model, batch_pairs=128)}),
-        iterations=120,
-        description="GPU run: 2048 parallel episodes x 120 iterations",
+        # Measured on an H100 (2026-12-13, after the applied-action fix in train.py):
+        # 120 iterations -> box touched in 54 % of evaluation episodes (316 s of training),
+        # 200 iterations -> 68 % (488 s; 8.5 min wall with compile and evaluation). The
+        # random policy touches it in 2 %. The target is 80 %; not reached yet.
+        iterations=200,
+        description="GPU run: 2048 parallel episodes x 200 iterations",
         env_overrides=FINDBOX_SEARCH_START,
     )
 
