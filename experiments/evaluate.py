@@ -43,15 +43,17 @@ Collectors (``--collectors`` picks a subset; the reference is required)
 Defaults and why
 ----------------
 The cpu preset must fit ``--env spots`` in <= 30 min on 2 CPU cores *including* training the two
-policies (~4.7 min each). Per collector and seed: 4800 episodes (3840 train / 960 held-out) of 500
-steps (the Bayes figure needs n = 500); collecting is cheap (seconds), and with ~1000 episodes the
-identifier overfitted (training loss falling while the held-out error rose to the mean-guess
+policies. Measured on the idle 2-core dev CPU (JAX 0.10.2), the default command took 20 min 8 s
+on 2026-12-13 (policies 293 + 274 s, then collection, Bayes, identifiers and next-state models
+for 7 collectors x 2 seeds; peak memory 2.7 GB). An earlier measurement split the evaluation
+part as collection 23 s, Bayes 5 s, identifiers 387 s, next-state models 401 s. Per collector
+and seed: 4800 episodes (3840 train / 960 held-out) of 500 steps (the Bayes figure needs
+n = 500); collecting is cheap (seconds), and with ~1000 episodes the identifier overfitted (training loss falling while the held-out error rose to the mean-guess
 level), whereas the cost of an update does not grow with the data. The sequence models see only
 the **first 100 transitions** of every episode (the tables need 50; an LSTM update costs ~T):
 identifier 1500 updates (lr 3e-3), next-state model 1000 updates (lr 1e-3; 3e-3 made models
-trained on narrow data extrapolate worse), 64 episodes each; measured ~25 s + ~27 s per collector
-and seed on the idle 2-core CPU, so 2 seeds x 7 collectors ~12 min; see the module's results in
-the report for the measured total. The gpu preset: 8000 episodes, the first 100 transitions,
+trained on narrow data extrapolate worse), 64 episodes each (~28 s + ~29 s per collector and
+seed), 2 seeds. The gpu preset: 8000 episodes, the first 100 transitions,
 3000 / 2000 updates of 256 episodes, 3 seeds (the LSTMs are sequential in T, so a GPU mostly
 buys the larger batch). fetchslide and findbox on the cpu preset are smoke-scale (64 / 16
 episodes, 300 / 200 updates): their numbers mean nothing; use a GPU. ``--episodes``,
