@@ -388,30 +388,28 @@ def make_train(
             flip = swap.reshape((-1,) + (1,) * (x.ndim - 2))
             return jnp.where(flip, x[:, 1 - index], x[:, index])
 
+        def within_episodes(episode_loss) -> tuple[jax.Array, jax.Array]:
+            """Mean over both episodes of each pair of a one-episode loss: (P,), (P,)."""
+            e_pred, e_l2 = jax.vmap(jax.vmap(episode_loss, in_axes=(0, 0, None)))(obs, actions, keys)
+            return jnp.mean(e_pred, axis=1), jnp.mean(e_l2, axis=1)
+
+        m = config.model
         keys = jax.random.split(k_loss, obs.shape[0])
         pred = l2 = 0.0
-        if config.model.context in ("pair", "both"):
+        if m.context in ("pair", "both"):
             p_pred, p_l2 = jax.vmap(
                 lambda co, ca, to, ta, k: model.pair_loss(
-                    params, co, ca, to, ta, k, config.model.num_beliefs, config.model.num_targets,
-                    config.model.belief_l2,
+                    params, co, ca, to, ta, k, m.num_beliefs, m.num_targets, m.belief_l2
                 )
             )(member(obs, 0), member(actions, 0), member(obs, 1), member(actions, 1), keys)
             pred, l2 = pred + p_pred, l2 + p_l2
-        if config.model.context in ("gapped", "both"):
-            episode_loss = jax.vmap(jax.vmap(
-                lambda o, a, k: model.gapped_loss(params, o, a, k, config.model.belief_l2),
-                in_axes=(0, 0, None)))
-            g_pred, g_l2 = episode_loss(obs, actions, keys)  # (P, 2)
-            pred, l2 = pred + jnp.mean(g_pred, axis=1), l2 + jnp.mean(g_l2, axis=1)
-        if config.model.context == "causal":
-            episode_loss = jax.vmap(jax.vmap(
-                lambda o, a, k: model.causal_loss(
-                    params, o, a, k, config.model.num_beliefs, config.model.num_targets,
-                    config.model.belief_l2,
-                ), in_axes=(0, 0, None)))
-            c_pred, c_l2 = episode_loss(obs, actions, keys)  # (P, 2)
-            pred, l2 = pred + jnp.mean(c_pred, axis=1), l2 + jnp.mean(c_l2, axis=1)
+        if m.context in ("gapped", "both"):
+            g_pred, g_l2 = within_episodes(lambda o, a, k: model.gapped_loss(params, o, a, k, m.belief_l2))
+            pred, l2 = pred + g_pred, l2 + g_l2
+        if m.context == "causal":
+            c_pred, c_l2 = within_episodes(lambda o, a, k: model.causal_loss(
+                params, o, a, k, m.num_beliefs, m.num_targets, m.belief_l2))
+            pred, l2 = pred + c_pred, l2 + c_l2
         total = jnp.sum(weights * (pred + l2)) / jnp.maximum(jnp.sum(weights), 1.0)
         return total, jnp.sum(weights * pred) / jnp.maximum(jnp.sum(weights), 1.0)
 
