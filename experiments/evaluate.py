@@ -61,12 +61,11 @@ episodes, 300 / 200 updates): their numbers mean nothing; use a GPU. ``--episode
 then reports after min(50 or 200, T) samples and Table II after min(50, T - 1), and says so)
 override the preset, e.g. for tests.
 
-Uniform data are independent transitions (``collectors.IndependentTransitions``), which the
-chained ``TransitionDataset`` cannot hold, so this module trains and scores the sequence models on
-them through the networks and training loop of ``sequence_models`` with per-transition features
-concat(s, a, s' - s) (``_train_identifier_pairs`` / ``_train_next_state_pairs``; identical to
-``sequence_models``' own functions on chained data, which the tests check). The Bayes posterior
-of n Uniform transitions uses their 2n observations (s and s' each carry an alpha).
+Uniform data are independent transitions (``dataset.IndependentTransitions``), which the
+chained ``TransitionDataset`` cannot hold; ``sequence_models`` trains and scores on either layout
+through the same per-transition features concat(s, a, s' - s) (the tests check that both
+layouts of the same transitions give the same models and errors). The Bayes posterior of n
+Uniform transitions uses their 2n observations (s and s' each carry an alpha).
 
 Bad input (unknown env / preset / collector, a bad number, a --runs directory that is not a run,
 is of another env or method, or whose checkpoint does not restore, an --out that is not empty)
@@ -393,162 +392,6 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
                 policies=policies, env_overrides=env_overrides, notes=notes)
 
 
-# --- sequence models on either layout ----------------------------------------------------
-
-
-def _pair_features(s, a, s_next):
-    import jax.numpy as jnp
-
-    s, a, s_next = (jnp.asarray(x, jnp.float32) for x in (s, a, s_next))
-    return jnp.concatenate([s, a, s_next - s], axis=-1)
-
-
-def _train_identifier_pairs(data, config):
-    """``sequence_models.train_identifier`` on per-transition features (independent transitions)."""
-    import jax
-    import jax.numpy as jnp
-
-    from domcur_jax.evaluation import sequence_models as sm
-    from domcur_jax.evaluation.collectors import transition_arrays
-
-    weights = jnp.asarray(data.weights, jnp.float32)
-    features = _pair_features(*transition_arrays(data))
-    xi = jnp.asarray(data.xi, jnp.float32)
-    input_stats, xi_stats = sm._stats(features, weights), sm._stats(xi[:, None], weights)
-    train = (input_stats.normalize(features), xi_stats.normalize(xi))
-    net = sm.XiIdentifier(xi.shape[1], config.pre_hidden, config.lstm_size, config.post_hidden)
-    key_init, key_train = jax.random.split(jax.random.PRNGKey(config.seed))
-    params = net.init(key_init, train[0][:1])
-
-    def loss_fn(params, batch, w, key):
-        x, target = batch
-        if config.input_noise > 0:
-            x = x + config.input_noise * jax.random.normal(key, x.shape)
-        err = jnp.sum((net.apply(params, x) - target[:, None]) ** 2, axis=-1)
-        return sm._weighted_mean(jnp.mean(err, axis=1), w)
-
-    params, losses = sm._fit(loss_fn, params, train, weights, config, key_train, False, "identify")
-    return sm.TrainedIdentifier(params, input_stats, xi_stats, losses, config, int(xi.shape[1]))
-
-
-def _next_state_arrays(trained, s, a, s_next):
-    import jax.numpy as jnp
-
-    s, a, s_next = (jnp.asarray(x, jnp.float32) for x in (s, a, s_next))
-    sn, an = trained.state_stats.normalize(s), trained.action_stats.normalize(a)
-    dn = trained.delta_stats.normalize(s_next - s)
-    return jnp.concatenate([sn, an, dn], -1), jnp.concatenate([sn, an], -1), dn
-
-
-def _train_next_state_pairs(data, config):
-    """``sequence_models.train_next_state`` on per-transition (s, a, s') (independent transitions)."""
-    import jax
-    import jax.numpy as jnp
-
-    from domcur_jax.evaluation import sequence_models as sm
-    from domcur_jax.evaluation.collectors import transition_arrays
-
-    weights = jnp.asarray(data.weights, jnp.float32)
-    s, a, s_next = (jnp.asarray(x, jnp.float32) for x in transition_arrays(data))
-    stats = (sm._stats(s, weights), sm._stats(a, weights), sm._stats(s_next - s, weights))
-    sn, an, dn = stats[0].normalize(s), stats[1].normalize(a), stats[2].normalize(s_next - s)
-    train = (jnp.concatenate([sn, an, dn], -1), jnp.concatenate([sn, an], -1), dn)
-    obs_size = int(s.shape[-1])
-    net = sm.NextStatePredictor(obs_size, config.pre_hidden, config.lstm_size, config.post_hidden)
-    key_init, key_train = jax.random.split(jax.random.PRNGKey(config.seed))
-    params = net.init(key_init, train[0][:1], train[1][:1])
-
-    def loss_fn(params, batch, w, key):
-        transitions, state_action, target = batch
-        if config.input_noise > 0:
-            k1, k2 = jax.random.split(key)
-            transitions = transitions + config.input_noise * jax.random.normal(k1, transitions.shape)
-            state_action = state_action + config.input_noise * jax.random.normal(k2, state_action.shape)
-        err = jnp.mean((net.apply(params, transitions, state_action) - target) ** 2, axis=-1)
-        return sm._weighted_mean(jnp.mean(err, axis=1), w)
-
-    params, losses = sm._fit(loss_fn, params, train, weights, config, key_train, False, "next-state")
-    return sm.TrainedNextState(params, *stats, losses, config, obs_size)
-
-
-def train_identifier(data, config):
-    """The xi identifier on a TransitionDataset (``sequence_models``) or IndependentTransitions."""
-    from domcur_jax.evaluation import sequence_models as sm
-    from domcur_jax.evaluation.dataset import TransitionDataset
-
-    if isinstance(data, TransitionDataset):
-        return sm.train_identifier(data, config)
-    return _train_identifier_pairs(data, config)
-
-
-def train_next_state(data, config):
-    from domcur_jax.evaluation import sequence_models as sm
-    from domcur_jax.evaluation.dataset import TransitionDataset
-
-    if isinstance(data, TransitionDataset):
-        return sm.train_next_state(data, config)
-    return _train_next_state_pairs(data, config)
-
-
-def _weighted_episode_mean(x, weights):
-    import numpy as np
-
-    w = np.asarray(weights, np.float64).reshape((-1,) + (1,) * (np.ndim(x) - 1))
-    return (w * np.asarray(x, np.float64)).sum(axis=0) / max(w.sum(), 1e-12)
-
-
-def identification_curve(trained, data):
-    """error_vs_t (T,): mean ||xi_hat_t - xi|| after t + 1 samples (either layout)."""
-    import jax
-    import numpy as np
-
-    from domcur_jax.evaluation import sequence_models as sm
-    from domcur_jax.evaluation.collectors import transition_arrays
-    from domcur_jax.evaluation.dataset import TransitionDataset
-
-    if isinstance(data, TransitionDataset):
-        return sm.identification_error(trained, data)
-    estimate = jax.jit(lambda t, f: t.xi_stats.denormalize(t.network.apply(t.params, t.input_stats.normalize(f))))
-    xi_hat = np.asarray(estimate(trained, _pair_features(*transition_arrays(data))))
-    dist = np.linalg.norm(xi_hat - np.asarray(data.xi)[:, None], axis=-1)
-    return _weighted_episode_mean(dist, data.weights)
-
-
-def delta_stats_of(data):
-    """Weighted mean/std of s' - s over every transition of ``data`` (``delta_statistics``)."""
-    import jax.numpy as jnp
-
-    from domcur_jax.evaluation.collectors import transition_arrays
-    from domcur_jax.normalizer import RunningStats
-
-    s, _, s_next = transition_arrays(data)
-    d = jnp.asarray(s_next - s, jnp.float32)
-    w = jnp.broadcast_to(jnp.asarray(data.weights, jnp.float32)[:, None], d.shape[:-1])
-    return RunningStats.create(d.shape[-1]).merge(d, w)
-
-
-def next_state_curve(trained, data, delta_stats, dims=None):
-    """error_vs_t (T,): squared error of the predicted Delta s_t in ``delta_stats`` units, mean over
-    ``dims`` (default all) and episodes; ``[n]`` has observed n transitions (either layout).
-    Equals ``sequence_models.next_state_error(trained, ds, delta_stats)`` for all dims."""
-    import jax
-    import numpy as np
-
-    from domcur_jax.evaluation.collectors import transition_arrays
-
-    @jax.jit
-    def squared_errors(trained, s, a, s_next):
-        transitions, state_action, target = _next_state_arrays(trained, s, a, s_next)
-        pred = trained.network.apply(trained.params, transitions, state_action)
-        diff = (trained.delta_stats.denormalize(pred) - trained.delta_stats.denormalize(target)) / delta_stats.std
-        return diff**2
-
-    err = np.asarray(squared_errors(trained, *transition_arrays(data)))  # (N, T, o)
-    if dims is not None:
-        err = err[..., dims]
-    return _weighted_episode_mean(err.mean(axis=-1), data.weights)
-
-
 # --- collection ----------------------------------------------------------------------------
 
 
@@ -741,7 +584,7 @@ def execute(plan: Plan) -> dict:
                 d = truncate(data[name], s.sequence_steps)
                 splits[name] = split(d, TRAIN_FRACTION, jax.random.fold_in(jax.random.PRNGKey(seed), 1000 + i))
             ref_train, ref_test = splits[reference]
-            common = delta_stats_of(truncate(data[reference], s.sequence_steps))
+            common = sm.delta_statistics(truncate(data[reference], s.sequence_steps))
             id_config = sm.IdentifierConfig(steps=s.identifier_steps, batch_size=s.batch_size, seed=seed,
                                             learning_rate=s.identifier_lr, input_noise=s.identifier_noise)
             ns_config = sm.NextStateConfig(steps=s.next_state_steps, batch_size=s.batch_size, seed=seed,
@@ -750,8 +593,8 @@ def execute(plan: Plan) -> dict:
                 train, held = splits[name]
                 bar.set_postfix_str(f"seed {seed}: identifier on {name}")
                 t0 = time.time()
-                ident = train_identifier(train, id_config)
-                curve = np.asarray(identification_curve(ident, held))
+                ident = sm.train_identifier(train, id_config)
+                curve = np.asarray(sm.identification_error(ident, held))
                 rec = per[name]
                 rec["xi_error_vs_t"].append([float(v) for v in curve])
                 rec["xi_error_after"].append(sm.error_after(curve, xi_after))
@@ -761,8 +604,8 @@ def execute(plan: Plan) -> dict:
                 bar.update(1)
                 bar.set_postfix_str(f"seed {seed}: next-state model on {name}")
                 t0 = time.time()
-                model = train_next_state(train, ns_config)
-                curve = np.asarray(next_state_curve(model, ref_test, common, dims))
+                model = sm.train_next_state(train, ns_config)
+                curve = np.asarray(sm.next_state_error(model, ref_test, common, dims))
                 rec["next_state_error_vs_t"].append([float(v) for v in curve])
                 rec["next_state_error_after"].append(sm.prediction_error_after(curve, pred_after))
                 rec["final_next_state_loss"].append(float(np.mean(np.asarray(model.losses)[-20:])))

@@ -96,7 +96,7 @@ def test_train_config_round_trips_through_config_json():
     assert evaluate.train_config_from_record(record) == config
 
 
-# --- the independent-transition adapters equal sequence_models on chained data ------------
+# --- sequence_models give the same on both layouts of the same transitions -------------
 
 
 def _chained_as_pairs(ds):
@@ -105,28 +105,28 @@ def _chained_as_pairs(ds):
                                     weights=ds.weights)
 
 
-def test_pair_adapters_match_sequence_models_on_chained_data():
+def test_sequence_models_agree_on_both_layouts():
     import envs
 
     ds = C.collect_random(envs.make("spots", episode_length=12), 10.0, 12, jax.random.PRNGKey(0))
     ds = ds.replace(weights=np.linspace(0.5, 1.5, 12).astype(np.float32))
     pairs = _chained_as_pairs(ds)
     id_config = sm.IdentifierConfig(steps=4, batch_size=8, input_noise=0.1, seed=3)
-    a, b = sm.train_identifier(ds, id_config), evaluate._train_identifier_pairs(pairs, id_config)
+    a, b = sm.train_identifier(ds, id_config), sm.train_identifier(pairs, id_config)
     np.testing.assert_allclose(a.losses, b.losses, rtol=1e-5)
-    np.testing.assert_allclose(sm.identification_error(a, ds), evaluate.identification_curve(b, pairs), rtol=1e-5)
+    np.testing.assert_allclose(sm.identification_error(a, ds), sm.identification_error(b, pairs), rtol=1e-5)
     ns_config = sm.NextStateConfig(steps=4, batch_size=8, input_noise=0.1, seed=3)
-    a, b = sm.train_next_state(ds, ns_config), evaluate._train_next_state_pairs(pairs, ns_config)
+    a, b = sm.train_next_state(ds, ns_config), sm.train_next_state(pairs, ns_config)
     np.testing.assert_allclose(a.losses, b.losses, rtol=1e-5)
     common = sm.delta_statistics(ds)
-    mine = evaluate.delta_stats_of(pairs)
+    mine = sm.delta_statistics(pairs)
     np.testing.assert_allclose(mine.mean, common.mean, rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(mine.var, common.var, rtol=1e-5)
-    np.testing.assert_allclose(sm.next_state_error(a, ds, common), evaluate.next_state_curve(b, pairs, common),
+    np.testing.assert_allclose(sm.next_state_error(a, ds, common), sm.next_state_error(b, pairs, common),
                                rtol=1e-4)
-    np.testing.assert_allclose(sm.next_state_error(a, ds), evaluate.next_state_curve(a, ds, a.delta_stats), rtol=1e-4)
-    per_dim = [evaluate.next_state_curve(a, ds, common, dims=[k]) for k in range(3)]
-    np.testing.assert_allclose(np.mean(per_dim, axis=0), evaluate.next_state_curve(a, ds, common), rtol=1e-5)
+    np.testing.assert_allclose(sm.next_state_error(a, ds), sm.next_state_error(a, ds, a.delta_stats), rtol=1e-4)
+    per_dim = [sm.next_state_error(a, ds, common, dims=[k]) for k in range(3)]
+    np.testing.assert_allclose(np.mean(per_dim, axis=0), sm.next_state_error(a, ds, common), rtol=1e-5)
     assert isinstance(ds, TransitionDataset)
 
 

@@ -58,10 +58,9 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
 from domcur_jax import batching
-from domcur_jax.evaluation.dataset import TransitionDataset
+from domcur_jax.evaluation.dataset import IndependentTransitions, TransitionDataset, transition_arrays
 
 SPOTS_SIGMAS: tuple[float, ...] = (1.0, 5.0, 10.0, 20.0)
 REACH_OMEGA = 4.0  # rad/s, natural frequency of the reaching PD law
@@ -69,74 +68,7 @@ REACH_Z_LOW = 0.05  # m, lowest random-reach target height
 INTO_BOX_DEPTH = 0.03  # m, how far below the box's top face the box-reach target lies
 
 
-# --- independent transitions ---------------------------------------------------------------
-
-
-@struct.dataclass
-class IndependentTransitions:
-    """N episodes of T *independent* transitions (s_t, a_t, s'_t) sharing the episode's xi.
-
-    obs      (N, T, obs_size)    s_t, the start of transition t
-    actions  (N, T, action_size) a_t
-    next_obs (N, T, obs_size)    s'_t = env.step(s_t, a_t).obs
-    xi       (N, xi_size)
-    weights  (N,)                default ones
-    """
-
-    obs: jax.Array
-    actions: jax.Array
-    next_obs: jax.Array
-    xi: jax.Array
-    weights: jax.Array | None = None
-    group: jax.Array | None = None
-
-    def __post_init__(self):
-        if self.weights is None and hasattr(self.obs, "shape") and len(self.obs.shape) >= 1:
-            object.__setattr__(self, "weights", np.ones(self.obs.shape[0], np.float32))
-
-    @property
-    def num_episodes(self) -> int:
-        return int(self.obs.shape[0])
-
-    @property
-    def episode_length(self) -> int:
-        return int(self.actions.shape[1])
-
-    @property
-    def obs_size(self) -> int:
-        return int(self.obs.shape[2])
-
-    @property
-    def action_size(self) -> int:
-        return int(self.actions.shape[2])
-
-    @property
-    def xi_size(self) -> int:
-        return int(self.xi.shape[1])
-
-    def take(self, index) -> "IndependentTransitions":
-        index = np.asarray(index)
-        return IndependentTransitions(
-            obs=self.obs[index], actions=self.actions[index], next_obs=self.next_obs[index],
-            xi=self.xi[index], weights=self.weights[index],
-            group=None if self.group is None else self.group[index],
-        )
-
-    def observations(self) -> np.ndarray:
-        """Every observation in order, (N, 2T, obs_size): s_0, s'_0, s_1, s'_1, ...
-
-        The first n transitions hold the first 2n observations (for the Bayes posterior,
-        which only needs where each alpha was observed)."""
-        obs, nxt = np.asarray(self.obs), np.asarray(self.next_obs)
-        return np.stack([obs, nxt], axis=2).reshape(obs.shape[0], -1, obs.shape[2])
-
-
-def transition_arrays(data: TransitionDataset | IndependentTransitions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(s, a, s') each (N, T, ...) for either layout (chained: s = obs[:, :-1], s' = obs[:, 1:])."""
-    if isinstance(data, IndependentTransitions):
-        return np.asarray(data.obs), np.asarray(data.actions), np.asarray(data.next_obs)
-    obs = np.asarray(data.obs)
-    return obs[:, :-1], np.asarray(data.actions), obs[:, 1:]
+# --- layouts (IndependentTransitions and transition_arrays live in dataset) ----------------
 
 
 def truncate(data, num_steps: int):

@@ -25,6 +25,7 @@ across arrays, obs one step longer than actions), dtypes and finiteness, and rai
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -37,19 +38,8 @@ REQUIRED_ARRAYS = ("obs", "actions", "xi")
 OPTIONAL_ARRAYS = ("weights", "sequence_group")
 
 
-@struct.dataclass
-class TransitionDataset:
-    """N equal-length episodes; see the module docstring for the shapes.
-
-    ``weights=None`` is replaced by ones at construction. No validation happens here (the
-    constructor also runs inside jax transformations); ``validate`` checks a dataset.
-    """
-
-    obs: jax.Array
-    actions: jax.Array
-    xi: jax.Array
-    weights: jax.Array | None = None
-    group: jax.Array | None = None
+class _Episodes:
+    """What both episode layouts share: the episode axis, default weights, sizes and ``take``."""
 
     def __post_init__(self):
         if self.weights is None and hasattr(self.obs, "shape") and len(self.obs.shape) >= 1:
@@ -75,20 +65,70 @@ class TransitionDataset:
     def xi_size(self) -> int:
         return int(self.xi.shape[1])
 
-    def take(self, index) -> "TransitionDataset":
+    def take(self, index):
         """The episodes ``index`` (an integer array or a boolean mask over N)."""
         index = np.asarray(index)
-        return TransitionDataset(
-            obs=self.obs[index], actions=self.actions[index], xi=self.xi[index],
-            weights=self.weights[index],
-            group=None if self.group is None else self.group[index],
-        )
+        return self.replace(**{
+            f.name: getattr(self, f.name)[index]
+            for f in dataclasses.fields(self) if getattr(self, f.name) is not None
+        })
 
 
-def transitions_input(ds: TransitionDataset) -> jax.Array:
-    """Per-step features concat(s_t, a_t, s_{t+1} - s_t): shape (N, T, 2*obs_size + action_size)."""
-    obs = jnp.asarray(ds.obs)
-    return jnp.concatenate([obs[:, :-1], jnp.asarray(ds.actions), obs[:, 1:] - obs[:, :-1]], axis=-1)
+@struct.dataclass
+class TransitionDataset(_Episodes):
+    """N equal-length episodes; see the module docstring for the shapes.
+
+    ``weights=None`` is replaced by ones at construction. No validation happens here (the
+    constructor also runs inside jax transformations); ``validate`` checks a dataset.
+    """
+
+    obs: jax.Array
+    actions: jax.Array
+    xi: jax.Array
+    weights: jax.Array | None = None
+    group: jax.Array | None = None
+
+
+@struct.dataclass
+class IndependentTransitions(_Episodes):
+    """N "episodes" of T transitions that need not chain (s'_t is not s_{t+1}), e.g. Uniform.
+
+    obs      (N, T, obs_size)     s_t
+    actions  (N, T, action_size)  a_t
+    next_obs (N, T, obs_size)     s'_t = env.step(s_t, a_t).obs
+    xi       (N, xi_size)
+    weights  (N,)                 default ones
+    """
+
+    obs: jax.Array
+    actions: jax.Array
+    next_obs: jax.Array
+    xi: jax.Array
+    weights: jax.Array | None = None
+    group: jax.Array | None = None
+
+    def observations(self) -> np.ndarray:
+        """Every observation in order, (N, 2T, obs_size): s_0, s'_0, s_1, s'_1, ...
+
+        The first n transitions hold the first 2n observations (for the Bayes posterior,
+        which only needs where each alpha was observed)."""
+        obs, nxt = np.asarray(self.obs), np.asarray(self.next_obs)
+        return np.stack([obs, nxt], axis=2).reshape(obs.shape[0], -1, obs.shape[2])
+
+
+def transition_arrays(data: TransitionDataset | IndependentTransitions):
+    """(s, a, s') each (N, T, ...) for either layout (chained: s = obs[:, :-1], s' = obs[:, 1:]).
+
+    Slices only, so it works on numpy arrays and inside jax transformations alike."""
+    if isinstance(data, IndependentTransitions):
+        return data.obs, data.actions, data.next_obs
+    return data.obs[:, :-1], data.actions, data.obs[:, 1:]
+
+
+def transitions_input(ds: TransitionDataset | IndependentTransitions) -> jax.Array:
+    """Per-step features concat(s_t, a_t, s'_t - s_t): shape (N, T, 2*obs_size + action_size)."""
+    s, a, s_next = (jnp.asarray(x) for x in transition_arrays(ds))
+    return jnp.concatenate([s, a, s_next - s], axis=-1)
 
 
 def group_weights(group) -> np.ndarray:
@@ -182,9 +222,17 @@ def _validate_arrays(arrays: dict[str, np.ndarray]) -> None:
             raise ValueError(f"array 'sequence_group' must hold integer ids, got dtype {group.dtype}")
 
 
-def validate(ds: TransitionDataset) -> None:
+def validate(ds: TransitionDataset | IndependentTransitions) -> None:
     """Raise ValueError if ``ds`` has inconsistent shapes, non-finite values or bad weights."""
-    arrays = {"obs": np.asarray(ds.obs), "actions": np.asarray(ds.actions), "xi": np.asarray(ds.xi),
+    obs = np.asarray(ds.obs)
+    if isinstance(ds, IndependentTransitions):
+        next_obs = np.asarray(ds.next_obs)
+        if next_obs.shape != obs.shape:
+            raise ValueError(f"array 'next_obs' has shape {next_obs.shape}; expected that of 'obs', {obs.shape}")
+        _check_numeric("next_obs", next_obs)
+        # Then the checks of the chained layout, whose obs holds one more state.
+        obs = np.concatenate([obs, next_obs[:, -1:]], axis=1)
+    arrays = {"obs": obs, "actions": np.asarray(ds.actions), "xi": np.asarray(ds.xi),
               "weights": np.asarray(ds.weights)}
     if ds.group is not None:
         arrays["sequence_group"] = np.asarray(ds.group)

@@ -44,36 +44,23 @@ import numpy as np
 import optax
 from flax import struct
 
-from domcur_jax.evaluation.dataset import TransitionDataset, transitions_input, validate
+from domcur_jax.evaluation.dataset import (
+    IndependentTransitions, TransitionDataset, transition_arrays, transitions_input, validate,
+)
+
+# Every function below takes either layout (chained episodes or independent transitions).
+Episodes = TransitionDataset | IndependentTransitions
 from domcur_jax.networks import MLP
 from domcur_jax.normalizer import RunningStats
 
 
-def _check_config(config: Any) -> None:
-    for name in ("lstm_size", "steps", "batch_size"):
-        value = getattr(config, name)
-        if not isinstance(value, int) or value < 1:
-            raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    for name in ("pre_hidden", "post_hidden"):
-        widths = getattr(config, name)
-        if any((not isinstance(w, int)) or w < 1 for w in widths):
-            raise ValueError(f"{name} must be positive integer widths, got {widths!r}")
-    if not config.learning_rate > 0:
-        raise ValueError(f"learning_rate must be > 0, got {config.learning_rate}")
-    for name in ("weight_decay", "input_noise"):
-        if getattr(config, name) < 0:
-            raise ValueError(f"{name} must be >= 0, got {getattr(config, name)}")
-    if not config.max_grad_norm > 0:
-        raise ValueError(f"max_grad_norm must be > 0, got {config.max_grad_norm}")
-
-
 @dataclasses.dataclass(frozen=True)
-class IdentifierConfig:
-    """Size and training of the xi identification network (defaults: paper §IV-A)."""
+class _SequenceModelConfig:
+    """Fields and checks both sequence models share; each subclass sets its own sizes."""
 
-    pre_hidden: tuple[int, ...] = (64, 64, 64)  # FC-ReLU layers before the LSTM
+    pre_hidden: tuple[int, ...] = (64, 64)
     lstm_size: int = 8
-    post_hidden: tuple[int, ...] = (64, 64)  # FC-ReLU layers after it; a linear readout follows
+    post_hidden: tuple[int, ...] = (64, 64)
     learning_rate: float = 1e-3
     steps: int = 2000
     batch_size: int = 64  # episodes per update
@@ -85,28 +72,39 @@ class IdentifierConfig:
     def __post_init__(self):
         object.__setattr__(self, "pre_hidden", tuple(self.pre_hidden))
         object.__setattr__(self, "post_hidden", tuple(self.post_hidden))
-        _check_config(self)
+        for name in ("lstm_size", "steps", "batch_size"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        for name in ("pre_hidden", "post_hidden"):
+            widths = getattr(self, name)
+            if any((not isinstance(w, int)) or w < 1 for w in widths):
+                raise ValueError(f"{name} must be positive integer widths, got {widths!r}")
+        if not self.learning_rate > 0:
+            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
+        for name in ("weight_decay", "input_noise"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not self.max_grad_norm > 0:
+            raise ValueError(f"max_grad_norm must be > 0, got {self.max_grad_norm}")
 
 
 @dataclasses.dataclass(frozen=True)
-class NextStateConfig:
+class IdentifierConfig(_SequenceModelConfig):
+    """Size and training of the xi identification network (defaults: paper §IV-A)."""
+
+    pre_hidden: tuple[int, ...] = (64, 64, 64)  # FC-ReLU layers before the LSTM
+    lstm_size: int = 8
+    post_hidden: tuple[int, ...] = (64, 64)  # FC-ReLU layers after it; a linear readout follows
+
+
+@dataclasses.dataclass(frozen=True)
+class NextStateConfig(_SequenceModelConfig):
     """Size and training of the LSTM next-state model (the paper gives no sizes)."""
 
     pre_hidden: tuple[int, ...] = (64, 64)  # transition encoder before the LSTM
     lstm_size: int = 32
     post_hidden: tuple[int, ...] = (64, 64)  # prediction MLP on (LSTM output, s, a)
-    learning_rate: float = 1e-3
-    steps: int = 2000
-    batch_size: int = 64
-    weight_decay: float = 0.0
-    input_noise: float = 0.0
-    max_grad_norm: float = 1.0
-    seed: int = 0
-
-    def __post_init__(self):
-        object.__setattr__(self, "pre_hidden", tuple(self.pre_hidden))
-        object.__setattr__(self, "post_hidden", tuple(self.post_hidden))
-        _check_config(self)
 
 
 # --- networks ----------------------------------------------------------------------------
@@ -240,7 +238,7 @@ def _fit(
 
 
 def train_identifier(
-    train_ds: TransitionDataset, config: IdentifierConfig = IdentifierConfig(), progress: bool = False
+    train_ds: Episodes, config: IdentifierConfig = IdentifierConfig(), progress: bool = False
 ) -> TrainedIdentifier:
     """Fit an ``XiIdentifier`` to ``train_ds`` (all of it: split beforehand)."""
     validate(train_ds)
@@ -264,25 +262,28 @@ def train_identifier(
     return TrainedIdentifier(params, input_stats, xi_stats, losses, config, int(xi.shape[1]))
 
 
-def _next_state_inputs(stats: tuple[RunningStats, RunningStats, RunningStats], ds: TransitionDataset):
+def _float_transitions(ds: Episodes) -> tuple[jax.Array, jax.Array, jax.Array]:
+    return tuple(jnp.asarray(x, jnp.float32) for x in transition_arrays(ds))
+
+
+def _next_state_inputs(stats: tuple[RunningStats, RunningStats, RunningStats], ds: Episodes):
     state_stats, action_stats, delta_stats = stats
-    obs = jnp.asarray(ds.obs, jnp.float32)
-    s, a, d = obs[:, :-1], jnp.asarray(ds.actions, jnp.float32), obs[:, 1:] - obs[:, :-1]
+    s, a, s_next = _float_transitions(ds)
+    d = s_next - s
     sn, an, dn = state_stats.normalize(s), action_stats.normalize(a), delta_stats.normalize(d)
     return jnp.concatenate([sn, an, dn], -1), jnp.concatenate([sn, an], -1), dn
 
 
 def train_next_state(
-    train_ds: TransitionDataset, config: NextStateConfig = NextStateConfig(), progress: bool = False
+    train_ds: Episodes, config: NextStateConfig = NextStateConfig(), progress: bool = False
 ) -> TrainedNextState:
     """Fit a ``NextStatePredictor`` to ``train_ds``: predict every Delta s_t from the past."""
     validate(train_ds)
     weights = jnp.asarray(train_ds.weights, jnp.float32)
-    obs = jnp.asarray(train_ds.obs, jnp.float32)
-    actions = jnp.asarray(train_ds.actions, jnp.float32)
-    stats = (_stats(obs[:, :-1], weights), _stats(actions, weights), _stats(obs[:, 1:] - obs[:, :-1], weights))
+    s, a, s_next = _float_transitions(train_ds)
+    stats = (_stats(s, weights), _stats(a, weights), _stats(s_next - s, weights))
     data = _next_state_inputs(stats, train_ds)
-    obs_size = int(obs.shape[-1])
+    obs_size = int(s.shape[-1])
     net = NextStatePredictor(obs_size, config.pre_hidden, config.lstm_size, config.post_hidden)
     key_init, key_train = jax.random.split(jax.random.PRNGKey(config.seed))
     params = net.init(key_init, data[0][:1], data[1][:1])
@@ -309,7 +310,7 @@ def _xi_estimates(trained: TrainedIdentifier, features: jax.Array) -> jax.Array:
     return trained.xi_stats.denormalize(out)
 
 
-def predict_xi(trained: TrainedIdentifier, ds: TransitionDataset) -> np.ndarray:
+def predict_xi(trained: TrainedIdentifier, ds: Episodes) -> np.ndarray:
     """xi estimates (N, T, xi_size) in original units; [:, t] has seen transitions 0..t."""
     return np.asarray(_xi_estimates(trained, transitions_input(ds).astype(jnp.float32)))
 
@@ -319,7 +320,7 @@ def _episode_mean(per_episode: np.ndarray, weights) -> np.ndarray:
     return (w * per_episode).sum(axis=0) / max(w.sum(), 1e-12)
 
 
-def identification_error(trained: TrainedIdentifier, ds: TransitionDataset) -> np.ndarray:
+def identification_error(trained: TrainedIdentifier, ds: Episodes) -> np.ndarray:
     """error_vs_t (T,): mean over episodes of ||xi_hat_t - xi|| in original units.
 
     ``error_vs_t[t]`` is the error after t + 1 transitions; the mean uses ``ds.weights``.
@@ -331,7 +332,7 @@ def identification_error(trained: TrainedIdentifier, ds: TransitionDataset) -> n
     return _episode_mean(dist, ds.weights)
 
 
-def mean_prediction_error(train_ds: TransitionDataset, ds: TransitionDataset) -> float:
+def mean_prediction_error(train_ds: Episodes, ds: Episodes) -> float:
     """Reference error of always answering the (weighted) mean xi of ``train_ds``."""
     guess = _episode_mean(np.asarray(train_ds.xi, np.float64), train_ds.weights)
     return float(_episode_mean(np.linalg.norm(np.asarray(ds.xi) - guess, axis=-1), ds.weights))
@@ -346,28 +347,32 @@ def error_after(curve, n: int) -> float:
 
 
 @jax.jit
-def _delta_predictions(trained: TrainedNextState, ds: TransitionDataset) -> tuple[jax.Array, jax.Array]:
+def _delta_predictions(trained: TrainedNextState, ds: Episodes) -> tuple[jax.Array, jax.Array]:
     stats = (trained.state_stats, trained.action_stats, trained.delta_stats)
     transitions, state_action, target = _next_state_inputs(stats, ds)
     return trained.network.apply(trained.params, transitions, state_action), target
 
 
-def predict_next_state(trained: TrainedNextState, ds: TransitionDataset) -> np.ndarray:
+def predict_next_state(trained: TrainedNextState, ds: Episodes) -> np.ndarray:
     """Predicted s_{t+1} (N, T, obs_size) in original units, each from transitions 0..t-1 and (s_t, a_t)."""
     pred, _ = _delta_predictions(trained, ds)
-    return np.asarray(jnp.asarray(ds.obs[:, :-1], jnp.float32) + trained.delta_stats.denormalize(pred))
+    return np.asarray(_float_transitions(ds)[0] + trained.delta_stats.denormalize(pred))
 
 
-def delta_statistics(ds: TransitionDataset) -> RunningStats:
-    """Weighted mean/std of s_{t+1} - s_t in ``ds``: a common scale for ``next_state_error``."""
-    obs = jnp.asarray(ds.obs, jnp.float32)
-    return _stats(obs[:, 1:] - obs[:, :-1], jnp.asarray(ds.weights, jnp.float32))
+def delta_statistics(ds: Episodes) -> RunningStats:
+    """Weighted mean/std of s' - s in ``ds``: a common scale for ``next_state_error``."""
+    s, _, s_next = _float_transitions(ds)
+    return _stats(s_next - s, jnp.asarray(ds.weights, jnp.float32))
 
 
 def next_state_error(
-    trained: TrainedNextState, ds: TransitionDataset, delta_stats: RunningStats | None = None
+    trained: TrainedNextState, ds: Episodes, delta_stats: RunningStats | None = None,
+    dims: Sequence[int] | None = None,
 ) -> np.ndarray:
     """error_vs_t (T,): mean over episodes and state dimensions of the squared error of Delta s_t.
+
+    ``dims`` restricts the mean to those state dimensions (e.g. FetchSlide's puck, as in the
+    paper's Table II); default all.
 
     By default in the normalised space of the model's *training* data: Delta s is divided by
     the training split's std (and centred on its mean, which cancels in the difference),
@@ -383,7 +388,10 @@ def next_state_error(
     if delta_stats is not None:  # back to original units, then into the common space
         pred = delta_stats.normalize(trained.delta_stats.denormalize(pred))
         target = delta_stats.normalize(trained.delta_stats.denormalize(target))
-    err = np.asarray(jnp.mean((pred - target) ** 2, axis=-1))  # (N, T)
+    squared = (pred - target) ** 2
+    if dims is not None:
+        squared = squared[..., jnp.asarray(dims)]
+    err = np.asarray(jnp.mean(squared, axis=-1))  # (N, T)
     return _episode_mean(err, ds.weights)
 
 
