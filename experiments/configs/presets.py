@@ -79,6 +79,7 @@ def _findbox(name: str) -> Preset:
         # 120 iterations -> box touched in 54 % of evaluation episodes (316 s of training),
         # 200 iterations -> 68 % (488 s; 8.5 min wall with compile and evaluation). The
         # random policy touches it in 2 %. The target is 80 %; not reached yet.
+        # Seed-dependent: seed 1 (H200, same preset) touched it in 0 % of episodes.
         iterations=200,
         description="GPU run: 2048 parallel episodes x 200 iterations",
         env_overrides=FINDBOX_SEARCH_START,
