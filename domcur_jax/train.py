@@ -59,7 +59,9 @@ class ModelConfig:
     latent_size: int = 8
     hidden: tuple[int, ...] = (128, 128)
     min_noise: float = 1e-3
+    init_noise: float = 1.0  # measurement variance r of the untrained measurement network
     process_noise: float = 0.0
+    learn_prior: bool = True  # learn the prior belief (mu_0, P_0); False fixes it at (0, 1)
     learning_rate: float = 1e-3
     max_grad_norm: float = 1.0
     batch_pairs: int = 32  # pairs of same-xi episodes per model gradient step
@@ -188,7 +190,9 @@ def make_model(env: Any, config: TrainConfig) -> bkf.BKF:
         latent_size=m.latent_size,
         hidden=tuple(m.hidden),
         min_noise=m.min_noise,
+        init_noise=m.init_noise,
         process_noise=m.process_noise,
+        learn_prior=m.learn_prior,
     )
 
 

@@ -25,6 +25,9 @@ What it does
      the reference data's Delta s statistics (``delta_statistics`` of the seed's reference data,
      one scale for every collector). FetchSlide scores the puck's position and velocity only (the
      paper: friction moves nothing else); spots and findbox every state dimension.
+   - both sequence models keep the parameters of the update with the lowest loss on 10 % of
+     their train split, held back from training (``sequence_models``, "Model selection");
+     ``results.json`` records that update per collector and seed (``*_best_step``);
    - spots only: the exact Bayes posterior (``bayes_spots``) gives mean log p(xi_true | first n
      transitions), n in {10, 20, 50, 100, 200, 500}, on 500-step episodes.
 3. **Outputs** in OUT: ``table1_xi_error.{md,csv}``, ``table2_next_state.{md,csv}`` (mean ± std
@@ -550,7 +553,8 @@ def execute(plan: Plan) -> dict:
     per: dict[str, dict[str, list]] = {
         n: {"xi_error_after": [], "mean_guess_error": [], "xi_error_vs_t": [], "next_state_error_after": [],
             "next_state_error_vs_t": [], "bayes_loglik": [], "bayes_loglik_episode_std": [],
-            "final_identifier_loss": [], "final_next_state_loss": []}
+            "final_identifier_loss": [], "final_next_state_loss": [],
+            "identifier_best_step": [], "next_state_best_step": []}
         for n in plan.collectors
     }
     timings = {"policies_s": round(t_policies, 1), "collect_s": 0.0, "bayes_s": 0.0, "identifier_s": 0.0,
@@ -600,6 +604,7 @@ def execute(plan: Plan) -> dict:
                 rec["xi_error_after"].append(sm.error_after(curve, xi_after))
                 rec["mean_guess_error"].append(sm.mean_prediction_error(train, held))
                 rec["final_identifier_loss"].append(float(np.mean(np.asarray(ident.losses)[-20:])))
+                rec["identifier_best_step"].append(ident.validation.best_step)
                 timings["identifier_s"] += time.time() - t0
                 bar.update(1)
                 bar.set_postfix_str(f"seed {seed}: next-state model on {name}")
@@ -609,6 +614,7 @@ def execute(plan: Plan) -> dict:
                 rec["next_state_error_vs_t"].append([float(v) for v in curve])
                 rec["next_state_error_after"].append(sm.prediction_error_after(curve, pred_after))
                 rec["final_next_state_loss"].append(float(np.mean(np.asarray(model.losses)[-20:])))
+                rec["next_state_best_step"].append(model.validation.best_step)
                 timings["next_state_s"] += time.time() - t0
                 bar.update(1)
 

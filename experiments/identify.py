@@ -213,6 +213,8 @@ def execute(plan: Plan) -> dict:
         "held_out": {**_curve_record(held_curve), "mean_prediction_error": baseline},
         "train": _curve_record(train_curve),
         "final_train_loss": float(np.mean(trained.losses[-min(50, len(trained.losses)):])),
+        # the update whose parameters were kept (lowest loss on 10 % of the train split)
+        "best_step": trained.validation.best_step,
         "train_seconds": round(seconds, 1),
         "backend": jax.default_backend(), "jax_version": jax.__version__,
     }

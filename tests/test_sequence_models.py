@@ -115,3 +115,33 @@ def test_configs_refuse_nonsense():
         sm.NextStateConfig(weight_decay=-1.0)
     with pytest.raises(ValueError, match="pre_hidden"):
         sm.IdentifierConfig(pre_hidden=(16, 0))
+
+
+def test_validation_keeps_the_best_update_instead_of_the_overfitted_last_one():
+    # xi shuffled across episodes: the transitions say nothing about it, so all an identifier
+    # can learn is noise. Trained long on few episodes, the last update overfits (held-out
+    # error above the mean guess); the validation split must pick an earlier, better update.
+    data = synthetic(96, t=10, seed=3)
+    data = data.replace(xi=np.random.default_rng(4).permutation(np.asarray(data.xi)))
+    train, held = split(data, 0.5, jax.random.PRNGKey(1))
+    base = dict(pre_hidden=(32, 32, 32), post_hidden=(32, 32), steps=600, learning_rate=1e-2, eval_every=25)
+    last = sm.train_identifier(train, sm.IdentifierConfig(validation_fraction=0.0, **base))
+    chosen = sm.train_identifier(train, sm.IdentifierConfig(validation_fraction=0.25, **base))
+    guess = sm.mean_prediction_error(train, held)
+    last_error = float(np.mean(sm.identification_error(last, held)))
+    chosen_error = float(np.mean(sm.identification_error(chosen, held)))
+    assert last_error > 1.1 * guess  # the failure this guards against happens here
+    assert chosen_error < last_error
+    assert chosen_error < 1.05 * guess
+    # The record: no validation -> the last update; with it -> the argmin of the losses.
+    assert last.validation.best_step == 600 and last.validation.steps.size == 0
+    v = chosen.validation
+    assert list(np.asarray(v.steps)) == list(range(0, 601, 25))
+    assert v.best_step == int(np.asarray(v.steps)[np.argmin(np.asarray(v.losses))]) < 600
+
+
+def test_validation_fraction_is_checked():
+    with pytest.raises(ValueError, match=r"validation_fraction must be in \[0, 1\)"):
+        sm.IdentifierConfig(validation_fraction=1.0)
+    with pytest.raises(ValueError, match="eval_every must be a positive integer"):
+        sm.NextStateConfig(eval_every=0)

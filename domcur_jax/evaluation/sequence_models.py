@@ -29,6 +29,15 @@ Shared choices:
   (decoupled weight decay on all parameters, ``weight_decay=0`` by default). Minibatches of
   ``batch_size`` episodes without replacement, the whole set if it is smaller; optional
   Gaussian ``input_noise`` (std in normalised input units) on the inputs while training only.
+- Model selection: ``validation_fraction`` (0.1 by default) of the episodes given for
+  training are held back (a fixed random choice from ``seed``) and never trained on; every
+  ``eval_every`` updates and after the last one the loss on them (no input noise) is
+  computed, and the parameters with the lowest such loss are returned (``best_step``).
+  Without it a model trained long on data that carry little information about its target
+  fits noise: measured on the H200, a findbox identifier trained on random-action data
+  ended *worse* than always answering the mean xi (0.256 m against 0.212 m). The
+  normalisation statistics use all the given episodes. ``validation_fraction=0`` returns
+  the parameters after the last update.
 - Reported errors are weighted means over the evaluation episodes with their dataset weights
   (plain means for the default weights of one).
 """
@@ -68,11 +77,13 @@ class _SequenceModelConfig:
     input_noise: float = 0.0  # std of Gaussian noise on the normalised inputs (training only)
     max_grad_norm: float = 1.0
     seed: int = 0
+    validation_fraction: float = 0.1  # of the training episodes, held back to pick the best update
+    eval_every: int = 100  # updates between validation losses
 
     def __post_init__(self):
         object.__setattr__(self, "pre_hidden", tuple(self.pre_hidden))
         object.__setattr__(self, "post_hidden", tuple(self.post_hidden))
-        for name in ("lstm_size", "steps", "batch_size"):
+        for name in ("lstm_size", "steps", "batch_size", "eval_every"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
@@ -87,6 +98,8 @@ class _SequenceModelConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.max_grad_norm > 0:
             raise ValueError(f"max_grad_norm must be > 0, got {self.max_grad_norm}")
+        if not 0.0 <= self.validation_fraction < 1.0:
+            raise ValueError(f"validation_fraction must be in [0, 1), got {self.validation_fraction}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,11 +166,21 @@ class NextStatePredictor(nn.Module):
 
 
 @struct.dataclass
+class Validation:
+    """Which update's parameters were kept (see "Model selection" above)."""
+
+    steps: jax.Array  # (K,) updates done when each validation loss was taken; empty without validation
+    losses: jax.Array  # (K,) the validation losses
+    best_step: int = struct.field(pytree_node=False)  # updates behind the returned parameters
+
+
+@struct.dataclass
 class TrainedIdentifier:
     params: Any
     input_stats: RunningStats  # of transitions_input on the training split
     xi_stats: RunningStats  # of xi on the training split
     losses: jax.Array  # (steps,) training loss per update
+    validation: "Validation"
     config: IdentifierConfig = struct.field(pytree_node=False)
     xi_size: int = struct.field(pytree_node=False)
 
@@ -174,6 +197,7 @@ class TrainedNextState:
     action_stats: RunningStats
     delta_stats: RunningStats  # of s_{t+1} - s_t: the normalised error space
     losses: jax.Array
+    validation: "Validation"
     config: NextStateConfig = struct.field(pytree_node=False)
     obs_size: int = struct.field(pytree_node=False)
 
@@ -196,8 +220,18 @@ def _weighted_mean(per_episode: jax.Array, weights: jax.Array) -> jax.Array:
     return jnp.sum(weights * per_episode) / jnp.maximum(jnp.sum(weights), 1e-12)
 
 
+def _holdout(n: int, config: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(fit, validation) episode indices: ``validation_fraction`` of n, at least one each."""
+    count = int(round(config.validation_fraction * n))
+    if config.validation_fraction == 0 or n < 2:
+        return np.arange(n), np.arange(0)
+    count = min(max(count, 1), n - 1)
+    order = np.random.default_rng(config.seed).permutation(n)
+    return np.sort(order[count:]), np.sort(order[:count])
+
+
 def _fit(
-    loss_fn: Callable[[Any, tuple, jax.Array, jax.Array], jax.Array],
+    loss_fn: Callable[[Any, tuple, jax.Array, jax.Array | None], jax.Array],
     params: Any,
     data: tuple,
     weights: jax.Array,
@@ -205,14 +239,19 @@ def _fit(
     key: jax.Array,
     progress: bool,
     desc: str,
-) -> tuple[Any, np.ndarray]:
-    """``config.steps`` jitted minibatch updates of ``loss_fn(params, batch, weights, key)``."""
+) -> tuple[Any, np.ndarray, Validation]:
+    """``config.steps`` jitted minibatch updates of ``loss_fn(params, batch, weights, key)``
+    (``key=None``: evaluation, no input noise) on all but the validation episodes; returns the
+    parameters of the update with the lowest validation loss."""
     from tqdm import tqdm
 
     tx = optax.chain(
         optax.clip_by_global_norm(config.max_grad_norm),
         optax.adamw(config.learning_rate, weight_decay=config.weight_decay),
     )
+    fit_idx, val_idx = _holdout(int(weights.shape[0]), config)
+    take = lambda index: (jax.tree.map(lambda x: x[index], data), weights[index])  # noqa: E731
+    (data, weights), (val_data, val_weights) = take(fit_idx), take(val_idx)
     n = int(weights.shape[0])
     b = min(config.batch_size, n)
 
@@ -225,16 +264,39 @@ def _fit(
         updates, opt_state = tx.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss
 
+    validation_loss = jax.jit(lambda params: loss_fn(params, val_data, val_weights, None))
+    best = (np.inf, 0, params)
+    val_steps, val_losses = [], []
+
+    def check(step: int, params: Any) -> None:
+        nonlocal best
+        loss = float(validation_loss(params))
+        val_steps.append(step)
+        val_losses.append(loss)
+        if loss < best[0]:  # NaN never wins
+            best = (loss, step, params)
+
     opt_state = tx.init(params)
     losses = []
+    validating = val_idx.size > 0
+    if validating:
+        check(0, params)
     with tqdm(total=config.steps, desc=desc, disable=not progress, dynamic_ncols=True) as bar:
         for step in range(config.steps):
             params, opt_state, loss = update(params, opt_state, jax.random.fold_in(key, step), data, weights)
             losses.append(loss)
+            done = step + 1
+            if validating and (done % config.eval_every == 0 or done == config.steps):
+                check(done, params)
             if progress and (step % 50 == 0 or step == config.steps - 1):
                 bar.set_postfix(loss=f"{float(loss):.4f}")
             bar.update(1)
-    return params, np.asarray(jax.device_get(jnp.stack(losses)))
+    if validating:
+        _, best_step, params = best
+    else:
+        best_step = config.steps
+    validation = Validation(jnp.asarray(val_steps, jnp.int32), jnp.asarray(val_losses, jnp.float32), best_step)
+    return params, np.asarray(jax.device_get(jnp.stack(losses))), validation
 
 
 def train_identifier(
@@ -253,13 +315,13 @@ def train_identifier(
 
     def loss_fn(params, batch, w, key):
         x, target = batch
-        if config.input_noise > 0:
+        if config.input_noise > 0 and key is not None:
             x = x + config.input_noise * jax.random.normal(key, x.shape)
         err = jnp.sum((net.apply(params, x) - target[:, None]) ** 2, axis=-1)  # (B, T)
         return _weighted_mean(jnp.mean(err, axis=1), w)
 
-    params, losses = _fit(loss_fn, params, data, weights, config, key_train, progress, "identify")
-    return TrainedIdentifier(params, input_stats, xi_stats, losses, config, int(xi.shape[1]))
+    params, losses, validation = _fit(loss_fn, params, data, weights, config, key_train, progress, "identify")
+    return TrainedIdentifier(params, input_stats, xi_stats, losses, validation, config, int(xi.shape[1]))
 
 
 def _float_transitions(ds: Episodes) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -290,15 +352,15 @@ def train_next_state(
 
     def loss_fn(params, batch, w, key):
         transitions, state_action, target = batch
-        if config.input_noise > 0:
+        if config.input_noise > 0 and key is not None:
             k1, k2 = jax.random.split(key)
             transitions = transitions + config.input_noise * jax.random.normal(k1, transitions.shape)
             state_action = state_action + config.input_noise * jax.random.normal(k2, state_action.shape)
         err = jnp.mean((net.apply(params, transitions, state_action) - target) ** 2, axis=-1)  # (B, T)
         return _weighted_mean(jnp.mean(err, axis=1), w)
 
-    params, losses = _fit(loss_fn, params, data, weights, config, key_train, progress, "next-state")
-    return TrainedNextState(params, *stats, losses, config, obs_size)
+    params, losses, validation = _fit(loss_fn, params, data, weights, config, key_train, progress, "next-state")
+    return TrainedNextState(params, *stats, losses, validation, config, obs_size)
 
 
 # --- evaluation --------------------------------------------------------------------------
