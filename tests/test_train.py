@@ -138,3 +138,25 @@ def test_nonfinite_episodes_are_masked_and_parameters_stay_finite():
 def test_config_rejects_bad_values(change, message):
     with pytest.raises(ValueError, match=message):
         dataclasses.replace(CONFIG, **change)
+
+
+def test_model_config_reaches_the_bkf():
+    # init_noise sets r of the untrained measurement network; learn_prior=False pins the
+    # prior at (0, 1) whatever the prior parameters hold.
+    from domcur_jax.train import make_model
+
+    env = envs.make("spots")
+    config = TrainConfig(model=ModelConfig(hidden=(16,), init_noise=7.0, learn_prior=False))
+    model = make_model(env, config)
+    params = model.init_params(jax.random.PRNGKey(0))
+    params = params.replace(nets={**params.nets, "prior_mean": params.nets["prior_mean"] + 3.0,
+                                  "prior_log_var": params.nets["prior_log_var"] - 2.0})
+    prior = model.prior(params)
+    np.testing.assert_allclose(prior.mean, 0.0)
+    np.testing.assert_allclose(prior.var, 1.0)
+    # An untrained network's raw noise output is small, so r sits near init_noise.
+    key = jax.random.PRNGKey(1)
+    s, s_next = jax.random.normal(key, (2, 64, env.obs_size))
+    a = jax.random.normal(jax.random.fold_in(key, 1), (64, env.action_size))
+    _, r = jax.vmap(lambda *x: model.measure(params, *x))(s, a, s_next)
+    assert 5.0 < float(jnp.median(r)) < 9.0
