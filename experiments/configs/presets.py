@@ -26,20 +26,33 @@ class Preset:
 def _spots(name: str) -> Preset:
     # Tuned on the 2-core CPU (see the issue notes): a faster model (lr 3e-3, 8 passes)
     # than the library defaults, and a small entropy bonus.
-    model = ModelConfig(hidden=(64, 64), latent_size=8, learning_rate=3e-3)
-    common = dict(model=model, model_warmup=60, clip_ramp=60, model_epochs=8)
+    # Why the causal context, the long model-only warm-up and the belief in the policy
+    # input (measured 2026-12-13, seed 0, 2 cores): from random-walk data the model learns
+    # the spots very slowly (the default pair context explained ~0.5 % of a first spot
+    # entry's error after 150 model-only iterations; its learned prior variance shrank and
+    # its Kalman gains stayed the same inside and outside the spots), so once PPO starts the
+    # policy drifts to whichever spot the model knows a little, the model learns that spot
+    # from the concentrated data and the others stay worth nothing: with pair context and a
+    # 60-iteration warm-up every run entered exactly one spot. The causal context learns
+    # the spots from random walks fastest (10-16 % after 300 iterations); with the belief
+    # in its input the policy can tell which spots it has measured. This combination
+    # entered two of the three spots in 100 % of evaluation episodes in 2 of 3 runs (one
+    # spot in the third, a 400-iteration warm-up); all three: not yet. The default command
+    # (cpu preset): 10 min 3 s, spot_entry_fraction [1, 0, 1], honeypot 7.0 % of steps.
+    model = ModelConfig(hidden=(64, 64), latent_size=8, learning_rate=3e-3, context="causal")
+    common = dict(model=model, model_warmup=300, clip_ramp=60, model_epochs=8, policy_input="state_belief")
     if name == "cpu":
         return Preset(
             "cpu",
             TrainConfig(num_envs=256, ppo=PPOConfig(entropy_coef=0.01), **common),
-            iterations=600,
-            description="small CPU run: 256 parallel episodes x 600 iterations",
+            iterations=700,
+            description="small CPU run: 256 parallel episodes x 700 iterations (300 model-only)",
         )
     return Preset(
         "gpu",
         TrainConfig(num_envs=4096, ppo=PPOConfig(entropy_coef=0.01, minibatches=16), **common),
-        iterations=600,
-        description="GPU run: 4096 parallel episodes x 600 iterations",
+        iterations=700,
+        description="GPU run: 4096 parallel episodes x 700 iterations (300 model-only; not run on a GPU yet)",
     )
 
 
