@@ -56,11 +56,11 @@ from flax import struct
 from domcur_jax.evaluation.dataset import (
     IndependentTransitions, TransitionDataset, transition_arrays, transitions_input, validate,
 )
+from domcur_jax.networks import MLP
+from domcur_jax.normalizer import RunningStats
 
 # Every function below takes either layout (chained episodes or independent transitions).
 Episodes = TransitionDataset | IndependentTransitions
-from domcur_jax.networks import MLP
-from domcur_jax.normalizer import RunningStats
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,7 +180,7 @@ class TrainedIdentifier:
     input_stats: RunningStats  # of transitions_input on the training split
     xi_stats: RunningStats  # of xi on the training split
     losses: jax.Array  # (steps,) training loss per update
-    validation: "Validation"
+    validation: Validation
     config: IdentifierConfig = struct.field(pytree_node=False)
     xi_size: int = struct.field(pytree_node=False)
 
@@ -197,7 +197,7 @@ class TrainedNextState:
     action_stats: RunningStats
     delta_stats: RunningStats  # of s_{t+1} - s_t: the normalised error space
     losses: jax.Array
-    validation: "Validation"
+    validation: Validation
     config: NextStateConfig = struct.field(pytree_node=False)
     obs_size: int = struct.field(pytree_node=False)
 
@@ -222,10 +222,9 @@ def _weighted_mean(per_episode: jax.Array, weights: jax.Array) -> jax.Array:
 
 def _holdout(n: int, config: Any) -> tuple[np.ndarray, np.ndarray]:
     """(fit, validation) episode indices: ``validation_fraction`` of n, at least one each."""
-    count = int(round(config.validation_fraction * n))
     if config.validation_fraction == 0 or n < 2:
         return np.arange(n), np.arange(0)
-    count = min(max(count, 1), n - 1)
+    count = min(max(int(round(config.validation_fraction * n)), 1), n - 1)
     order = np.random.default_rng(config.seed).permutation(n)
     return np.sort(order[count:]), np.sort(order[:count])
 
@@ -264,13 +263,14 @@ def _fit(
         updates, opt_state = tx.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss
 
-    validation_loss = jax.jit(lambda params: loss_fn(params, val_data, val_weights, None))
+    # The validation set is an argument, not a closed-over constant baked into the program.
+    validation_loss = jax.jit(lambda params, data, weights: loss_fn(params, data, weights, None))
     best = (np.inf, 0, params)
     val_steps, val_losses = [], []
 
     def check(step: int, params: Any) -> None:
         nonlocal best
-        loss = float(validation_loss(params))
+        loss = float(validation_loss(params, val_data, val_weights))
         val_steps.append(step)
         val_losses.append(loss)
         if loss < best[0]:  # NaN never wins
