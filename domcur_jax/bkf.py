@@ -213,23 +213,35 @@ class BKF:
         _, beliefs = jax.lax.scan(step, prior, (m, r))
         return jax.tree.map(lambda p, b: jnp.concatenate([p[None], b]), prior, beliefs)
 
-    def _score(
-        self, params: ModelParams, means: jax.Array, s: jax.Array, a: jax.Array, s_next: jax.Array,
-        belief_l2: float, mask: jax.Array | None = None,
-    ) -> tuple[jax.Array, jax.Array]:
-        """Eq. 6 terms for beliefs ``means (K, latent)`` on targets ``(N, ...)``.
+    def _quadratic_terms(
+        self, params: ModelParams, s: jax.Array, a: jax.Array, s_next: jax.Array
+    ) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """Target n's squared error as a quadratic in the belief mean mu.
 
-        ``mask (K, N)``, if given, selects the (belief, target) pairs that are scored.
-
-        f is affine in mu, so all K x N predictions are one einsum over the N heads.
+        f is affine in mu, so with e_n = target_n - b_n:
+        ||e_n - C_n mu||^2 = e_n.e_n - 2 mu.(C_n^T e_n) + mu^T (C_n^T C_n) mu.
+        Returns (e.e (N,), C^T e (N, L), C^T C (N, L, L)). Scoring many beliefs then takes
+        matrix products instead of a (beliefs, targets, obs) tensor of predictions, whose
+        element-wise passes were the most expensive part of the model's training on CPU.
         """
         b, c = self.prediction_head(params, s, a)
         residual = params.stats.delta.normalize(s_next - s) - b  # (N, obs)
-        errors = jnp.sum((residual[None] - jnp.einsum("nol,kl->kno", c, means)) ** 2, axis=-1)
-        l2 = belief_l2 * jnp.mean(jnp.sum(means**2, axis=-1))
-        if mask is None:
-            return jnp.mean(errors), l2
-        return jnp.sum(mask * errors) / jnp.maximum(jnp.sum(mask), 1.0), l2
+        return (
+            jnp.sum(residual**2, axis=-1),
+            jnp.einsum("nol,no->nl", c, residual),
+            jnp.einsum("nol,nom->nlm", c, c),
+        )
+
+    def _score(
+        self, params: ModelParams, means: jax.Array, s: jax.Array, a: jax.Array, s_next: jax.Array,
+        belief_l2: float,
+    ) -> tuple[jax.Array, jax.Array]:
+        """Eq. 6 terms for every pair of beliefs ``means (K, latent)`` and targets ``(N, ...)``."""
+        ee, ce, cc = self._quadratic_terms(params, s, a, s_next)
+        latent = means.shape[-1]
+        outer = (means[:, :, None] * means[:, None, :]).reshape(-1, latent * latent)  # (K, L*L)
+        errors = ee[None] - 2.0 * means @ ce.T + outer @ cc.reshape(-1, latent * latent).T  # (K, N)
+        return jnp.mean(errors), belief_l2 * jnp.mean(jnp.sum(means**2, axis=-1))
 
     def pair_loss(
         self,
@@ -299,7 +311,22 @@ class BKF:
         num_targets = min(num_targets, steps)
         k_belief, k_target = jax.random.split(key)
         beliefs = self.filter_sequence(params, obs[:-1], actions, obs[1:])
-        t = jax.random.permutation(k_belief, steps + 1)[:num_beliefs]
+        t = jnp.sort(jax.random.permutation(k_belief, steps + 1)[:num_beliefs])
         n = jax.random.permutation(k_target, steps)[:num_targets]
-        mask = (t[:, None] <= n[None, :]).astype(jnp.float32)
-        return self._score(params, beliefs.mean[t], obs[:-1][n], actions[n], obs[1:][n], belief_l2, mask)
+        means = beliefs.mean[t]
+        ee, ce, cc = self._quadratic_terms(params, obs[:-1][n], actions[n], obs[1:][n])
+        # Target n is scored with the beliefs t <= n: with t sorted those are a prefix, so
+        # the sums of their errors come from prefix sums of mu and mu mu^T (exact, and
+        # O(K + N) instead of a (K, N) mask).
+        count = jnp.searchsorted(t, n, side="right")  # (N,) beliefs with t <= n
+
+        def sum_over_past_beliefs(x: jax.Array) -> jax.Array:  # (K, ...) -> (N, ...)
+            return jnp.concatenate([jnp.zeros_like(x[:1]), jnp.cumsum(x, axis=0)])[count]
+
+        total = (
+            jnp.sum(count * ee)
+            - 2.0 * jnp.sum(sum_over_past_beliefs(means) * ce)
+            + jnp.sum(sum_over_past_beliefs(means[:, :, None] * means[:, None, :]) * cc)
+        )
+        pred = total / jnp.maximum(jnp.sum(count), 1)
+        return pred, belief_l2 * jnp.mean(jnp.sum(means**2, axis=-1))

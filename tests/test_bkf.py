@@ -146,6 +146,55 @@ def test_causal_loss_scores_each_target_only_with_beliefs_from_its_past(params):
     np.testing.assert_allclose(g_direct, expected, rtol=1e-4, atol=1e-6)
 
 
+def _direct_mean_error(model, params, beliefs, pairs, obs, actions, target_obs=None, target_actions=None):
+    """Mean squared error over (belief index, target index) pairs, one prediction each."""
+    target_obs = obs if target_obs is None else target_obs
+    target_actions = actions if target_actions is None else target_actions
+    return np.mean([
+        float(model.prediction_error(
+            params, bkf.Belief(mean=beliefs.mean[t], var=beliefs.var[t]),
+            target_obs[n], target_actions[n], target_obs[n + 1],
+        ))
+        for t, n in pairs
+    ])
+
+
+def test_pair_loss_equals_the_mean_error_of_every_belief_on_every_target(params):
+    """The expanded quadratic form in _score against one prediction per pair."""
+    model = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16))
+    steps = 9
+    context = jax.random.normal(jax.random.PRNGKey(20), (steps + 1, 3))
+    target = 3.0 * jax.random.normal(jax.random.PRNGKey(21), (steps + 1, 3))
+    ca = jax.random.normal(jax.random.PRNGKey(22), (steps, 2))
+    ta = jax.random.normal(jax.random.PRNGKey(23), (steps, 2))
+    pred, _ = model.pair_loss(params, context, ca, target, ta, jax.random.PRNGKey(24), 64, 64, 1e-3)
+    beliefs = model.filter_sequence(params, context[:-1], ca, context[1:])
+    pairs = [(t, n) for t in range(steps + 1) for n in range(steps)]
+    np.testing.assert_allclose(float(pred), _direct_mean_error(model, params, beliefs, pairs, context, ca, target, ta),
+                               rtol=1e-5)
+
+
+@pytest.mark.parametrize("num_beliefs,num_targets", [(4, 6), (13, 3), (1, 12)])
+def test_subsampled_causal_loss_scores_the_sampled_past_beliefs_of_each_sampled_target(
+    params, num_beliefs, num_targets
+):
+    """The prefix-sum form of causal_loss against a direct loop over the sampled pairs."""
+    model = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16))
+    steps = 12
+    obs = jax.random.normal(jax.random.PRNGKey(30), (steps + 1, 3))
+    actions = jax.random.normal(jax.random.PRNGKey(31), (steps, 2))
+    key = jax.random.PRNGKey(32)
+    pred, _ = model.causal_loss(params, obs, actions, key, num_beliefs, num_targets, 1e-3)
+    k_belief, k_target = jax.random.split(key)  # the same draws as causal_loss
+    ts = np.asarray(jax.random.permutation(k_belief, steps + 1)[:num_beliefs])
+    ns = np.asarray(jax.random.permutation(k_target, steps)[:num_targets])
+    beliefs = model.filter_sequence(params, obs[:-1], actions, obs[1:])
+    pairs = [(t, n) for t in ts for n in ns if t <= n]
+    assert pairs
+    np.testing.assert_allclose(float(pred), _direct_mean_error(model, params, beliefs, pairs, obs, actions),
+                               rtol=1e-5)
+
+
 def _train(model, params, context_obs, context_act, target_obs, target_act, steps, lr=3e-3, batch=32):
     optimizer = optax.adam(lr)
 
