@@ -1,0 +1,110 @@
+"""Train several seeds of preset variants at once (``jax.vmap`` over seeds) and summarise
+each seed's policy, to see how a result depends on the seed and on a setting.
+
+    python benchmarks/seed_sweep.py --env spots --variants VARIANTS.json [--seeds 4]
+                                    [--preset auto] [--time-budget 600] [--json OUT.jsonl]
+
+VARIANTS.json is a list of ``[name, overrides]``: ``overrides`` replaces TrainConfig
+fields of the preset, with nested ``"model"`` / ``"ppo"`` dicts for ModelConfig /
+PPOConfig fields and ``"iterations"`` for the run length, e.g.
+``[["base", {}], ["more model passes", {"model_epochs": 16}]]``. Every seed of a
+variant trains in one vmapped train_step (cheap on a GPU, where one seed leaves the card
+mostly idle; seed s starts from the same key as ``experiments.run --seed s``, though
+batched float arithmetic can make its run differ), then 100 fresh episodes per seed are summarised as ``experiments.run``
+does. A variant starts only while ``--time-budget`` seconds have not passed; each
+finished variant is appended to ``--json`` as one line, so a cut run keeps what it did.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+
+import envs
+from domcur_jax import compilation_cache
+from domcur_jax.train import make_collect, make_train
+from experiments.configs import presets
+from experiments.summaries import SUMMARIES
+
+
+def variant_config(preset: presets.Preset, overrides: dict):
+    """(TrainConfig, iterations) of ``preset`` with ``overrides`` applied."""
+    overrides = dict(overrides)
+    iterations = overrides.pop("iterations", preset.iterations)
+    base = preset.train
+    config = dataclasses.replace(
+        base,
+        model=dataclasses.replace(base.model, **overrides.pop("model", {})),
+        ppo=dataclasses.replace(base.ppo, **overrides.pop("ppo", {})),
+        **overrides,
+    )
+    return config, iterations
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--env", required=True, choices=sorted(SUMMARIES))
+    p.add_argument("--variants", required=True, help="JSON file: list of [name, overrides]")
+    p.add_argument("--seeds", type=int, default=4, help="seeds per variant, trained under one vmap")
+    p.add_argument("--preset", default="auto", choices=presets.PRESET_NAMES)
+    p.add_argument("--time-budget", type=float, default=600.0,
+                   help="seconds after which no new variant is started")
+    p.add_argument("--eval-episodes", type=int, default=100)
+    p.add_argument("--json", help="append one JSON line per finished variant here")
+    args = p.parse_args(argv)
+    if args.seeds <= 0 or args.eval_episodes <= 0:
+        p.error("--seeds and --eval-episodes must be positive")
+    try:
+        with open(args.variants) as f:
+            variants = json.load(f)
+        preset = presets.get(args.env, args.preset)
+        built = [(name, *variant_config(preset, overrides)) for name, overrides in variants]
+    except (OSError, ValueError, TypeError) as e:
+        p.error(f"bad --variants file {args.variants!r}: {e}")
+    compilation_cache.enable()
+    env = envs.make(args.env, **preset.env_overrides)
+    started = time.time()
+    for name, config, iterations in built:
+        if time.time() - started > args.time_budget:
+            print(f"{name}: skipped (time budget spent)", flush=True)
+            continue
+        init_fn, train_step = make_train(env, config)
+        step = jax.jit(jax.vmap(train_step))
+        seed_keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(args.seeds))  # as `experiments.run --seed s`
+        ts = jax.jit(jax.vmap(init_fn))(seed_keys)
+        t0 = time.time()
+        progress = []
+        for it in range(iterations):
+            ts, metrics = step(ts)
+            if (it + 1) % 100 == 0 or it + 1 == iterations:
+                progress.append({
+                    "iteration": it + 1, "seconds": round(time.time() - t0, 1),
+                    "r_cur": [float(x) for x in metrics["r_cur"]],
+                    "model_loss": [float(x) for x in metrics["model_loss"]],
+                })
+                print(name, progress[-1], flush=True)
+        train_seconds = time.time() - t0
+        collect = jax.jit(jax.vmap(make_collect(env, config, args.eval_episodes)))
+        rollouts = collect(ts, jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(seed_keys))
+        summaries = [
+            SUMMARIES[args.env](env, jax.tree.map(lambda x, s=s: x[s], rollouts)) for s in range(args.seeds)
+        ]
+        for s, summary in enumerate(summaries):
+            print(name, f"seed {s}:", json.dumps(summary), flush=True)
+        if args.json:
+            with open(args.json, "a") as f:
+                f.write(json.dumps({
+                    "name": name, "config": repr(config), "iterations": iterations, "seeds": args.seeds,
+                    "train_seconds": train_seconds, "backend": jax.default_backend(),
+                    "device": str(jax.devices()[0]), "jax_version": jax.__version__,
+                    "progress": progress, "summaries": summaries,
+                }) + "\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
