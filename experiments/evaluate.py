@@ -46,11 +46,11 @@ Collectors (``--collectors`` picks a subset; the reference is required)
 Defaults and why
 ----------------
 The cpu preset must fit ``--env spots`` in <= 30 min on 2 CPU cores *including* training the two
-policies. Measured on the idle 2-core dev CPU (JAX 0.10.2), the default command took 30 min 1 s
-on 2026-12-14 (policies 515 + 610 s with the spots preset's 700 iterations, collection 21 s,
-Bayes 5 s, identifiers 310 s, next-state models 330 s for 7 collectors x 2 seeds; peak memory
-2.75 GB): at the limit, because the preset that lets DC find two spots trains twice as long
-as the one before it (20 min 8 s then). Per collector
+policies. Measured on the 2-core dev CPU (JAX 0.10.2), the default command took 24 min 54 s
+on 2026-12-14 with code 333824c (policies 844 s for both with the spots preset's 700
+iterations, collection 18 s, Bayes 5 s, identifiers 309 s, next-state models 314 s for 7
+collectors x 2 seeds); with the model loss before 333824c it took 30 min 1 s (policies 515 +
+610 s; peak memory 2.75 GB), and 20 min 8 s with the spots preset before that. Per collector
 and seed: 4800 episodes (3840 train / 960 held-out) of 500 steps (the Bayes figure needs
 n = 500); collecting is cheap (seconds), and with ~1000 episodes the identifier overfitted (training loss falling while the held-out error rose to the mean-guess
 level), whereas the cost of an update does not grow with the data. The sequence models see only

@@ -38,7 +38,10 @@ def _spots(name: str) -> Preset:
     # in its input the policy can tell which spots it has measured. This combination
     # entered two of the three spots in 100 % of evaluation episodes in 2 of 3 runs (one
     # spot in the third, a 400-iteration warm-up); all three: not yet. The default command
-    # (cpu preset): 10 min 3 s, spot_entry_fraction [1, 0, 1], honeypot 7.0 % of steps.
+    # (cpu preset, code 333824c): 6 min 58 s, spot_entry_fraction [1, 0, 1], honeypot
+    # 2.4 % of steps. Over 4 seeds on an H100 (benchmarks/RESULTS.md, seed sweep) it entered
+    # two spots in 3 seeds and one in the fourth; no variant tried (larger buffer, more
+    # entropy, 2-4x the model passes) entered all three in any seed.
     model = ModelConfig(hidden=(64, 64), latent_size=8, learning_rate=3e-3, context="causal")
     common = dict(model=model, model_warmup=300, clip_ramp=60, model_epochs=8, policy_input="state_belief")
     if name == "cpu":
