@@ -10,8 +10,8 @@ PPOConfig fields and ``"iterations"`` for the run length, e.g.
 ``[["base", {}], ["more model passes", {"model_epochs": 16}]]``. Every seed of a
 variant trains in one vmapped train_step (cheap on a GPU, where one seed leaves the card
 mostly idle; seed s starts from the same key as ``experiments.run --seed s``, though
-batched float arithmetic can make its run differ), then 100 fresh episodes per seed are summarised as ``experiments.run``
-does. A variant starts only while ``--time-budget`` seconds have not passed; each
+batched float arithmetic can make its run differ), then 100 fresh episodes per seed are
+summarised as ``experiments.run`` does. A variant starts only while ``--time-budget`` seconds have not passed; each
 finished variant is appended to ``--json`` as one line, so a cut run keeps what it did.
 """
 from __future__ import annotations
@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 import time
 
 import jax
@@ -47,6 +46,7 @@ def variant_config(preset: presets.Preset, overrides: dict):
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Parse arguments, train every variant that fits the time budget, print and append."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", required=True, choices=sorted(SUMMARIES))
     p.add_argument("--variants", required=True, help="JSON file: list of [name, overrides]")
@@ -107,4 +107,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

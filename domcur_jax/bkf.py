@@ -241,7 +241,12 @@ class BKF:
         latent = means.shape[-1]
         outer = (means[:, :, None] * means[:, None, :]).reshape(-1, latent * latent)  # (K, L*L)
         errors = ee[None] - 2.0 * means @ ce.T + outer @ cc.reshape(-1, latent * latent).T  # (K, N)
-        return jnp.mean(errors), belief_l2 * jnp.mean(jnp.sum(means**2, axis=-1))
+        return jnp.mean(errors), self._belief_penalty(means, belief_l2)
+
+    @staticmethod
+    def _belief_penalty(means: jax.Array, belief_l2: float) -> jax.Array:
+        """The L2 term beta * mean_k ||mu_k||^2 on the scored beliefs."""
+        return belief_l2 * jnp.mean(jnp.sum(means**2, axis=-1))
 
     def pair_loss(
         self,
@@ -329,4 +334,4 @@ class BKF:
             + jnp.sum(sum_over_past_beliefs(means[:, :, None] * means[:, None, :]) * cc)
         )
         pred = total / jnp.maximum(jnp.sum(count), 1)
-        return pred, belief_l2 * jnp.mean(jnp.sum(means**2, axis=-1))
+        return pred, self._belief_penalty(means, belief_l2)
