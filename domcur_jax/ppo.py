@@ -33,6 +33,11 @@ class PPOConfig:
     entropy_coef: float = 0.0
     max_grad_norm: float = 0.5
     init_std: float = 0.5  # initial policy std, in units of the env's action_limit
+    # Penalty on the policy mean leaving [-1, 1] (the env clips u there): coef * E[sum_i
+    # relu(|mean_i| - 1)^2]. The unbounded Gaussian's mean can otherwise drift far past
+    # the clip, where every sampled action is the same applied action and the exploration
+    # noise stops exploring. 0 (the default) is plain PPO.
+    mean_bound_coef: float = 0.0
 
 
 @struct.dataclass
@@ -144,6 +149,12 @@ def clipped_surrogate_loss(
     return -_weighted_mean(objective, w)
 
 
+def mean_bound_penalty(mean: jax.Array, weights: jax.Array) -> jax.Array:
+    """Weighted mean over the batch of sum_i relu(|mean_i| - 1)^2 (0 inside the clip box)."""
+    excess = jnp.maximum(jnp.abs(mean) - 1.0, 0.0)
+    return _weighted_mean(jnp.sum(excess**2, axis=-1), weights)
+
+
 def _loss(
     params: PPOParams, config: PPOConfig, batch: PPOBatch, clip: jax.Array, entropy_scale: jax.Array
 ) -> tuple[jax.Array, dict]:
@@ -156,11 +167,12 @@ def _loss(
     policy_loss = clipped_surrogate_loss(log_probs, batch.log_probs, advantages, clip, w)
     value_loss = 0.5 * _weighted_mean((value(params, config, batch.inputs) - batch.returns) ** 2, w)
     entropy = gaussian_entropy(params.log_std)
+    bound_loss = mean_bound_penalty(mean, w)
     # clip = 0 (the warm-up) freezes the policy exactly: the surrogate's gradient would
     # otherwise depend on float rounding of ratios around 1.
     policy_active = (clip > 0).astype(policy_loss.dtype)
     total = (
-        policy_active * policy_loss
+        policy_active * (policy_loss + config.mean_bound_coef * bound_loss)
         + config.value_coef * value_loss
         - entropy_scale * config.entropy_coef * entropy
     )
@@ -170,6 +182,7 @@ def _loss(
         "value_loss": value_loss,
         "entropy": entropy,
         "approx_kl": approx_kl,
+        "mean_bound_loss": bound_loss,
     }
 
 

@@ -278,11 +278,17 @@ def make_collect(
 
 
 def make_train(
-    env: Any, config: TrainConfig, buffer_episodes: int | None = None
+    env: Any, config: TrainConfig, buffer_episodes: int | None = None, donate_state: bool = True
 ) -> tuple[Callable[[jax.Array], TrainState], Callable[[TrainState], tuple[TrainState, dict]]]:
     """Build the jitted ``init_fn(key) -> TrainState`` and ``train_step(ts) -> (ts, metrics)``.
 
     ``buffer_episodes`` overrides the device-fitted capacity (``buffer_capacity``).
+    With ``donate_state`` (the default) train_step donates its input state to XLA, so the
+    new state is written into the old one's memory: without it every call copies the whole
+    model buffer (80 MB for the spots preset; donation made the CPU spots train_step about
+    10 % faster). The state passed in is then deleted; write ``ts, m = train_step(ts)``.
+    Pass ``donate_state=False`` to call train_step more than once on the same state.
+    Under an outer ``jax.jit``/``jax.vmap`` the donation is the outer function's choice.
     """
     model = make_model(env, config)
     capacity = buffer_episodes if buffer_episodes is not None else buffer_capacity(env, config)[0]
@@ -476,4 +482,4 @@ def make_train(
         )
         return ts, metrics
 
-    return jax.jit(init_fn), jax.jit(train_step)
+    return jax.jit(init_fn), jax.jit(train_step, donate_argnums=0 if donate_state else ())

@@ -89,3 +89,34 @@ def test_ppo_update_improves_surrogate_on_fixed_batch():
     after = ppo.policy_mean(new, config, x).mean()
     assert float(after) > float(before)
     assert set(info) >= {"policy_loss", "value_loss", "entropy", "approx_kl"}
+
+
+def test_mean_bound_penalty_hand_cases():
+    mean = jnp.array([[0.5, -1.5], [2.0, 0.0]])  # excess (0, 0.5) and (1, 0)
+    assert float(ppo.mean_bound_penalty(mean, jnp.ones(2))) == pytest.approx((0.25 + 1.0) / 2)
+    assert float(ppo.mean_bound_penalty(mean, jnp.array([1.0, 0.0]))) == pytest.approx(0.25)
+    assert float(ppo.mean_bound_penalty(jnp.array([[1.0, -0.99]]), jnp.ones(1))) == 0.0
+
+
+def test_mean_bound_pulls_a_saturated_mean_back_into_the_clip_box():
+    # The batch's advantages reward ever larger u, so plain PPO pushes the mean past the
+    # clip at u = 1; with the bound penalty the same updates end with the mean nearer 1.
+    base = ppo.PPOConfig(hidden=(16,), minibatches=2, epochs=8, learning_rate=3e-2)
+    finals = []
+    for coef in (0.0, 10.0):
+        config = ppo.PPOConfig(**{**base.__dict__, "mean_bound_coef": coef})
+        params, batch = _fixed_batch(config)
+        opt = ppo.make_optimizer(config)
+        opt_state = opt.init(params)
+        for i in range(15):
+            mean = ppo.policy_mean(params, config, batch.inputs)
+            u, logp = ppo.sample_action(params, config, batch.inputs, jax.random.PRNGKey(10 + i))
+            batch = batch.replace(actions=u, log_probs=logp, advantages=u[:, 0] - mean[:, 0] + 1.0)
+            params, opt_state, info = ppo.update(
+                params, opt_state, batch, jax.random.PRNGKey(i), config, opt, 0.2
+            )
+        finals.append(float(ppo.policy_mean(params, config, batch.inputs).mean()))
+    unbounded, bounded = finals
+    assert unbounded > 1.5, finals
+    assert bounded < unbounded - 0.5, finals
+    assert "mean_bound_loss" in info

@@ -56,6 +56,19 @@ def test_same_seed_same_result(train_fns):
         np.testing.assert_array_equal(x, y)
 
 
+def test_donated_state_is_consumed_and_gives_the_same_result(train_fns):
+    init_fn, train_step = train_fns
+    _, keeping_step = make_train(ENV, CONFIG, donate_state=False)
+    ts = init_fn(jax.random.PRNGKey(7))
+    kept, _ = keeping_step(ts)
+    kept_again, _ = keeping_step(ts)  # the state survives a non-donating call
+    donated, _ = train_step(ts)
+    assert ts.buffer.obs.is_deleted() and not kept.buffer.obs.is_deleted()
+    for x, y, z in zip(jax.tree.leaves(kept), jax.tree.leaves(kept_again), jax.tree.leaves(donated)):
+        np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(x, z)
+
+
 def test_vmap_over_seeds_matches_separate_calls(train_fns):
     init_fn, train_step = train_fns
     keys = jnp.stack([jax.random.PRNGKey(1), jax.random.PRNGKey(2)])
