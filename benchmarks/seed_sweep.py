@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> None:
             print(f"{name}: skipped (time budget spent)", flush=True)
             continue
         init_fn, train_step = make_train(env, config)
-        step = jax.jit(jax.vmap(train_step))
+        step = jax.jit(jax.vmap(train_step), donate_argnums=0)  # as make_train: no state copy
         seed_keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(args.seeds))  # as `experiments.run --seed s`
         ts = jax.jit(jax.vmap(init_fn))(seed_keys)
         t0 = time.time()

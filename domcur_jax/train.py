@@ -8,7 +8,8 @@
 3. turns the errors into rewards (``domcur_jax.rewards``) and updates the policy with
    PPO (clip coefficient 0 during the model warm-up, then ramped);
 4. pushes the episodes into the model's replay buffer and makes ``model_epochs`` passes
-   of model updates on episodes sampled from it (paper Eq. 6).
+   of model updates on episodes sampled from it (paper Eq. 6); ``model_warmup_epochs``
+   optionally sets a different number of passes for the model-only warm-up iterations.
 
 Both functions are pure and jitted; ``jax.vmap(train_step)`` runs independent seeds.
 Episodes whose state turns non-finite are masked out of PPO, the statistics and the
@@ -86,6 +87,10 @@ class TrainConfig:
     model_warmup: int = 20  # iterations with only model updates (clip = 0)
     clip_ramp: int = 50  # iterations over which the clip goes from 0 to ppo.clip
     model_epochs: int = 4
+    # Passes per iteration during the model-only warm-up (None: model_epochs). The warm-up
+    # has no PPO cost, so extra passes there are cheap, and the model starts the policy
+    # phase having learned more from the random-walk data.
+    model_warmup_epochs: int | None = None
     buffer_episodes: int = 25_000
     random_action_std: float = 10.0  # the random collector's sigma, in env action units
     policy_input: str = "state"
@@ -123,6 +128,12 @@ class TrainConfig:
         for name, value in positive.items():
             if not isinstance(value, int) or value <= 0:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.model_warmup_epochs is not None and (
+            not isinstance(self.model_warmup_epochs, int) or self.model_warmup_epochs <= 0
+        ):
+            raise ValueError(
+                f"model_warmup_epochs must be a positive integer or None, got {self.model_warmup_epochs!r}"
+            )
         for name, value in {"model_warmup": self.model_warmup, "clip_ramp": self.clip_ramp}.items():
             if not isinstance(value, int) or value < 0:
                 raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
@@ -435,10 +446,31 @@ def make_train(
             return (optax.apply_updates(nets, updates), opt_state), pred
 
         steps = config.model_epochs * model_steps_per_epoch
-        (nets, model_opt), losses = jax.lax.scan(
-            grad_step, (ts.model.nets, ts.model_opt), jax.random.split(key, steps)
-        )
-        return ts.replace(model=ts.model.replace(nets=nets), model_opt=model_opt), jnp.mean(losses)
+        warmup_epochs = config.model_warmup_epochs
+        if warmup_epochs is None or warmup_epochs == config.model_epochs:
+            (nets, model_opt), losses = jax.lax.scan(
+                grad_step, (ts.model.nets, ts.model_opt), jax.random.split(key, steps)
+            )
+            loss = jnp.mean(losses)
+        else:
+            # A loop whose trip count depends on the iteration: under jax.vmap over seeds
+            # (which share the iteration) it runs only the passes of the current phase,
+            # where a lax.cond of two scans would run both. The step keys are those the
+            # scan above would use (split(key, n)[:m] == split(key, m)).
+            warmup_steps = warmup_epochs * model_steps_per_epoch
+            keys = jax.random.split(key, max(steps, warmup_steps))
+            num_steps = jnp.where(ts.iteration < config.model_warmup, warmup_steps, steps)
+
+            def body(i, carry):
+                params, loss_sum = carry
+                params, loss = grad_step(params, keys[i])
+                return params, loss_sum + loss
+
+            (nets, model_opt), loss_sum = jax.lax.fori_loop(
+                0, num_steps, body, ((ts.model.nets, ts.model_opt), jnp.zeros(()))
+            )
+            loss = loss_sum / num_steps
+        return ts.replace(model=ts.model.replace(nets=nets), model_opt=model_opt), loss
 
     def train_step(ts: TrainState) -> tuple[TrainState, dict]:
         rng, k_xi, k_collect, k_policy, k_model = jax.random.split(ts.rng, 5)

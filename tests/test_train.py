@@ -69,6 +69,29 @@ def test_donated_state_is_consumed_and_gives_the_same_result(train_fns):
         np.testing.assert_array_equal(x, z)
 
 
+def test_warmup_epochs_make_the_warmup_passes_and_then_the_normal_ones():
+    # With model_warmup_epochs the first (warm-up) iteration must equal a run with that
+    # many passes, and the next (policy) iteration a run with model_epochs passes: the
+    # iteration-dependent loop reproduces both fixed-length scans exactly.
+    base = dataclasses.replace(CONFIG, model_warmup=1, model_epochs=1)
+    mixed = make_train(ENV, dataclasses.replace(base, model_warmup_epochs=3), donate_state=False)
+    _, warm_only = make_train(ENV, dataclasses.replace(base, model_epochs=3), donate_state=False)
+    _, normal_only = make_train(ENV, base, donate_state=False)
+    ts0 = mixed[0](jax.random.PRNGKey(3))
+    ts1, m1 = mixed[1](ts0)
+    ref1, r1 = warm_only(ts0)
+    ts2, m2 = mixed[1](ts1)
+    ref2, r2 = normal_only(ts1)
+    for got, want in ((ts1.model, ref1.model), (ts2.model, ref2.model), (ts2.policy, ref2.policy)):
+        for x, y in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
+    assert float(m1["model_loss"]) == pytest.approx(float(r1["model_loss"]), rel=1e-5)
+    assert float(m2["model_loss"]) == pytest.approx(float(r2["model_loss"]), rel=1e-5)
+    # and the warm-up really trained more than one pass would have
+    one_pass, _ = normal_only(ts0)
+    assert any(not np.allclose(x, y) for x, y in zip(jax.tree.leaves(ts1.model), jax.tree.leaves(one_pass.model)))
+
+
 def test_vmap_over_seeds_matches_separate_calls(train_fns):
     init_fn, train_step = train_fns
     keys = jnp.stack([jax.random.PRNGKey(1), jax.random.PRNGKey(2)])
@@ -173,3 +196,8 @@ def test_model_config_reaches_the_bkf():
     a = jax.random.normal(jax.random.fold_in(key, 1), (64, env.action_size))
     _, r = jax.vmap(lambda *x: model.measure(params, *x))(s, a, s_next)
     assert 5.0 < float(jnp.median(r)) < 9.0
+
+
+def test_bad_model_warmup_epochs_is_refused():
+    with pytest.raises(ValueError, match="model_warmup_epochs must be a positive integer or None, got 0"):
+        dataclasses.replace(CONFIG, model_warmup_epochs=0)
