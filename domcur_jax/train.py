@@ -43,6 +43,7 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import struct
 
@@ -91,6 +92,13 @@ class TrainConfig:
     # has no PPO cost, so extra passes there are cheap, and the model starts the policy
     # phase having learned more from the random-walk data.
     model_warmup_epochs: int | None = None
+    # Fraction of each iteration's episode pairs that act with the random collector's
+    # Gaussian actions (random_action_std) instead of the policy. Those episodes go into
+    # the model buffer only: no PPO update, no policy statistics, no reported return. So
+    # the model keeps seeing every region the policy has stopped visiting (on spots an
+    # abandoned spot's r_cur turned negative as the model forgot it). 0 (the default) is
+    # Algorithm 1 exactly; anything else departs from it.
+    model_random_fraction: float = 0.0
     buffer_episodes: int = 25_000
     random_action_std: float = 10.0  # the random collector's sigma, in env action units
     policy_input: str = "state"
@@ -137,6 +145,15 @@ class TrainConfig:
         for name, value in {"model_warmup": self.model_warmup, "clip_ramp": self.clip_ramp}.items():
             if not isinstance(value, int) or value < 0:
                 raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
+        if not 0.0 <= self.model_random_fraction < 1.0:
+            raise ValueError(
+                f"model_random_fraction must be in [0, 1), got {self.model_random_fraction!r}"
+            )
+        if self.method != "random" and self.model_random_pairs >= self.num_envs // 2:
+            raise ValueError(
+                f"model_random_fraction {self.model_random_fraction} leaves no episode pair to the policy "
+                f"at num_envs={self.num_envs}"
+            )
         if self.random_action_std <= 0:
             raise ValueError(f"random_action_std must be > 0, got {self.random_action_std!r}")
         if self.num_envs % 2:
@@ -147,6 +164,11 @@ class TrainConfig:
             raise ValueError(
                 f"buffer_episodes ({self.buffer_episodes}) must be >= num_envs ({self.num_envs})"
             )
+
+    @property
+    def model_random_pairs(self) -> int:
+        """Episode pairs per iteration that the random collector plays for the model."""
+        return round(self.model_random_fraction * self.num_envs / 2)
 
     def clip_at(self, iteration: jax.Array) -> jax.Array:
         """PPO clip coefficient: 0 during the warm-up, then a linear ramp to ppo.clip."""
@@ -227,10 +249,12 @@ def buffer_capacity(env: Any, config: TrainConfig) -> tuple[int, str | None]:
 def make_collect(
     env: Any, config: TrainConfig, num_envs: int | None = None
 ) -> Callable[[TrainState, jax.Array], Rollout]:
-    """``collect(ts, key) -> Rollout``: Algorithm 1, lines 4-15, for a batch of episodes.
+    """``collect(ts, key[, xi, random_envs]) -> Rollout``: Algorithm 1, lines 4-15.
 
     Used by ``train_step`` and, with another ``env`` (e.g. longer episodes) or
     ``num_envs``, to evaluate a trained policy the same way it was trained.
+    ``random_envs`` ((num_envs,) bool, default none) marks episodes that take the random
+    collector's actions instead of the policy's (``TrainConfig.model_random_fraction``).
     """
     num_envs = config.num_envs if num_envs is None else num_envs
     model = make_model(env, config)
@@ -246,7 +270,13 @@ def make_collect(
             x = jnp.concatenate([x, belief.mean, jnp.log(belief.var)], axis=-1)
         return x
 
-    def collect(ts: TrainState, key: jax.Array, xi: jax.Array | None = None) -> Rollout:
+    def random_actions(step_key: jax.Array) -> jax.Array:
+        scale = config.random_action_std / env.action_limit
+        return scale * jax.random.normal(step_key, (num_envs, env.action_size))
+
+    def collect(
+        ts: TrainState, key: jax.Array, xi: jax.Array | None = None, random_envs: jax.Array | None = None
+    ) -> Rollout:
         k_xi, k_reset, k_act = jax.random.split(key, 3)
         if xi is None:
             xi = sample_domain(jax.random.split(k_xi, num_envs))  # line 4
@@ -258,11 +288,13 @@ def make_collect(
             state, belief = carry
             x = policy_inputs(ts, state.obs, belief)
             if config.method == "random":
-                scale = config.random_action_std / env.action_limit
-                u = scale * jax.random.normal(step_key, (num_envs, env.action_size))
+                u = random_actions(step_key)
                 log_prob = jnp.zeros(num_envs)
             else:
-                u, log_prob = ppo.sample_action(ts.policy, config.ppo, x, step_key)  # line 8
+                k_policy, k_random = jax.random.split(step_key) if random_envs is not None else (step_key, None)
+                u, log_prob = ppo.sample_action(ts.policy, config.ppo, x, k_policy)  # line 8
+                if random_envs is not None:
+                    u = jnp.where(random_envs[:, None], random_actions(k_random), u)
             # The env clips actions to its limits; the model (and the buffer) must see the
             # action that was applied, or it is scored on - and the policy rewarded for -
             # transitions with out-of-range actions it cannot have learned (an exploit
@@ -472,31 +504,38 @@ def make_train(
             loss = loss_sum / num_steps
         return ts.replace(model=ts.model.replace(nets=nets), model_opt=model_opt), loss
 
+    # Both episodes of the first model_random_pairs pairs (see TrainConfig); none by default.
+    half = config.num_envs // 2
+    pair_is_random = np.arange(half) < (config.model_random_pairs if config.method != "random" else 0)
+    random_envs = jnp.asarray(np.tile(pair_is_random, 2)) if pair_is_random.any() else None
+
     def train_step(ts: TrainState) -> tuple[TrainState, dict]:
         rng, k_xi, k_collect, k_policy, k_model = jax.random.split(ts.rng, 5)
         # Line 4, one xi per pair of episodes (the model's context and target episodes).
-        xi = jnp.tile(jax.vmap(env.sample_domain)(jax.random.split(k_xi, config.num_envs // 2)), (2, 1))
-        rollout = collect(ts, k_collect, xi)
+        xi = jnp.tile(jax.vmap(env.sample_domain)(jax.random.split(k_xi, half)), (2, 1))
+        rollout = collect(ts, k_collect, xi, random_envs)
         valid = finite_episodes(rollout)
         rollout = scrub(rollout, valid)
+        # The policy learns from, and reports on, its own finite episodes only.
+        policy_valid = valid if random_envs is None else valid & ~random_envs
         reward = jnp.where(valid[None], intrinsic_rewards(rollout), 0.0)
         metrics: dict[str, jax.Array] = {}
         if config.method != "random":
-            ts, info = policy_update(ts, rollout, reward, valid, k_policy)
+            ts, info = policy_update(ts, rollout, reward, policy_valid, k_policy)
             metrics.update(info)
-        weights_tb = jnp.broadcast_to(valid[None], rollout.log_probs.shape)
+        weights_tb = jnp.broadcast_to(policy_valid[None], rollout.log_probs.shape)
         ts = ts.replace(obs_stats=ts.obs_stats.merge(rollout.obs[:-1], weights_tb))
         episodes_obs = jnp.swapaxes(rollout.obs, 0, 1)  # (B, T+1, obs)
         episodes_actions = jnp.swapaxes(rollout.actions, 0, 1)
         model_params = model.update_stats(ts.model, episodes_obs, episodes_actions, valid)
         as_pairs = lambda x: jnp.swapaxes(x.reshape((2, -1) + x.shape[1:]), 0, 1)  # noqa: E731
-        pair_valid = valid[: config.num_envs // 2] & valid[config.num_envs // 2 :]
+        pair_valid = valid[:half] & valid[half:]
         buffer = ts.buffer.push(as_pairs(episodes_obs), as_pairs(episodes_actions), pair_valid)
         ts = ts.replace(model=model_params, buffer=buffer)
         ts, loss = model_update(ts, k_model)
         num_masked = config.num_envs - jnp.sum(valid).astype(jnp.int32)
-        n_valid = jnp.maximum(jnp.sum(valid), 1)
-        per_episode = lambda x: jnp.sum(jnp.sum(x, axis=0) * valid) / n_valid  # noqa: E731
+        n_valid = jnp.maximum(jnp.sum(policy_valid), 1)
+        per_episode = lambda x: jnp.sum(jnp.sum(x, axis=0) * policy_valid) / n_valid  # noqa: E731
         r_cur = rollout.eps_pre - rollout.eps_post
         metrics.update(
             model_loss=loss,

@@ -8,7 +8,7 @@ import pytest
 
 import envs
 from domcur_jax.ppo import PPOConfig
-from domcur_jax.train import ModelConfig, TrainConfig, make_train
+from domcur_jax.train import ModelConfig, TrainConfig, make_collect, make_train
 
 ENV = envs.make("spots", episode_length=20)
 CONFIG = TrainConfig(
@@ -201,3 +201,29 @@ def test_model_config_reaches_the_bkf():
 def test_bad_model_warmup_epochs_is_refused():
     with pytest.raises(ValueError, match="model_warmup_epochs must be a positive integer or None, got 0"):
         dataclasses.replace(CONFIG, model_warmup_epochs=0)
+
+
+def test_model_random_fraction_plays_random_pairs_for_the_model_only():
+    config = dataclasses.replace(CONFIG, model_random_fraction=0.5, random_action_std=5.0)
+    assert config.model_random_pairs == 4  # of 8 pairs
+    random_envs = jnp.asarray(np.tile(np.arange(8) < 4, 2))
+    init_fn, train_step = make_train(ENV, config, donate_state=False)
+    ts = init_fn(jax.random.PRNGKey(0))
+    collect = jax.jit(make_collect(ENV, config))
+    shifted = ts.replace(policy=ts.policy.replace(log_std=ts.policy.log_std - 3.0))
+    a = collect(ts, jax.random.PRNGKey(1), None, random_envs)
+    b = collect(shifted, jax.random.PRNGKey(1), None, random_envs)
+    rand, pol = np.asarray(random_envs), ~np.asarray(random_envs)
+    # Random episodes: the random collector's sigma, whatever the policy is.
+    np.testing.assert_array_equal(a.unit_actions[:, rand], b.unit_actions[:, rand])
+    assert np.std(np.asarray(a.unit_actions[:, rand])) == pytest.approx(5.0 / ENV.action_limit, rel=0.15)
+    assert not np.allclose(a.unit_actions[:, pol], b.unit_actions[:, pol])
+    # train_step: every pair reaches the buffer, only the policy's episodes its statistics.
+    ts1, metrics = train_step(ts)
+    assert int(ts1.buffer.num_valid()) == 8  # all 8 pairs (the buffer holds pairs)
+    assert float(ts1.obs_stats.count) == 8 * ENV.episode_length
+    assert np.isfinite(float(metrics["episode_return"]))
+    with pytest.raises(ValueError, match="leaves no episode pair to the policy"):
+        dataclasses.replace(CONFIG, model_random_fraction=0.99)
+    with pytest.raises(ValueError, match=r"model_random_fraction must be in \[0, 1\)"):
+        dataclasses.replace(CONFIG, model_random_fraction=-0.1)
