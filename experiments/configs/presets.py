@@ -41,7 +41,11 @@ def _spots(name: str) -> Preset:
     # (cpu preset, code 333824c): 6 min 58 s, spot_entry_fraction [1, 0, 1], honeypot
     # 2.4 % of steps. Over 4 seeds on an H100 (benchmarks/RESULTS.md, seed sweep) it entered
     # two spots in 3 seeds and one in the fourth; no variant tried (larger buffer, more
-    # entropy, 2-4x the model passes) entered all three in any seed.
+    # entropy, 2-4x the model passes) entered all three in any seed. Neither did (CPU,
+    # seed 0) a penalty keeping the policy mean in the clip box (ppo.mean_bound_coef),
+    # 4x the passes in the warm-up only (model_warmup_epochs=32), nor that plus a quarter
+    # of the pairs played randomly for the model (model_random_fraction=0.25): two spots
+    # each time, so these options stay off here.
     model = ModelConfig(hidden=(64, 64), latent_size=8, learning_rate=3e-3, context="causal")
     common = dict(model=model, model_warmup=300, clip_ramp=60, model_epochs=8, policy_input="state_belief")
     if name == "cpu":
