@@ -167,22 +167,25 @@ def _loss(
     policy_loss = clipped_surrogate_loss(log_probs, batch.log_probs, advantages, clip, w)
     value_loss = 0.5 * _weighted_mean((value(params, config, batch.inputs) - batch.returns) ** 2, w)
     entropy = gaussian_entropy(params.log_std)
-    bound_loss = mean_bound_penalty(mean, w)
     # clip = 0 (the warm-up) freezes the policy exactly: the surrogate's gradient would
     # otherwise depend on float rounding of ratios around 1.
     policy_active = (clip > 0).astype(policy_loss.dtype)
     total = (
-        policy_active * (policy_loss + config.mean_bound_coef * bound_loss)
+        policy_active * policy_loss
         + config.value_coef * value_loss
         - entropy_scale * config.entropy_coef * entropy
     )
+    extra = {}
+    if config.mean_bound_coef > 0:  # static: plain PPO computes none of it
+        extra["mean_bound_loss"] = mean_bound_penalty(mean, w)
+        total = total + policy_active * config.mean_bound_coef * extra["mean_bound_loss"]
     approx_kl = _weighted_mean(batch.log_probs - log_probs, w)
     return total, {
         "policy_loss": policy_loss,
         "value_loss": value_loss,
         "entropy": entropy,
         "approx_kl": approx_kl,
-        "mean_bound_loss": bound_loss,
+        **extra,
     }
 
 

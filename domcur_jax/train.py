@@ -248,7 +248,7 @@ def buffer_capacity(env: Any, config: TrainConfig) -> tuple[int, str | None]:
 
 def make_collect(
     env: Any, config: TrainConfig, num_envs: int | None = None
-) -> Callable[[TrainState, jax.Array], Rollout]:
+) -> Callable[..., Rollout]:
     """``collect(ts, key[, xi, random_envs]) -> Rollout``: Algorithm 1, lines 4-15.
 
     Used by ``train_step`` and, with another ``env`` (e.g. longer episodes) or
@@ -290,11 +290,12 @@ def make_collect(
             if config.method == "random":
                 u = random_actions(step_key)
                 log_prob = jnp.zeros(num_envs)
+            elif random_envs is None:
+                u, log_prob = ppo.sample_action(ts.policy, config.ppo, x, step_key)  # line 8
             else:
-                k_policy, k_random = jax.random.split(step_key) if random_envs is not None else (step_key, None)
-                u, log_prob = ppo.sample_action(ts.policy, config.ppo, x, k_policy)  # line 8
-                if random_envs is not None:
-                    u = jnp.where(random_envs[:, None], random_actions(k_random), u)
+                k_policy, k_random = jax.random.split(step_key)
+                u, log_prob = ppo.sample_action(ts.policy, config.ppo, x, k_policy)
+                u = jnp.where(random_envs[:, None], random_actions(k_random), u)
             # The env clips actions to its limits; the model (and the buffer) must see the
             # action that was applied, or it is scored on - and the policy rewarded for -
             # transitions with out-of-range actions it cannot have learned (an exploit
@@ -328,8 +329,8 @@ def make_train(
     ``buffer_episodes`` overrides the device-fitted capacity (``buffer_capacity``).
     With ``donate_state`` (the default) train_step donates its input state to XLA, so the
     new state is written into the old one's memory: without it every call copies the whole
-    model buffer (80 MB for the spots preset; donation made the CPU spots train_step about
-    10 % faster). The state passed in is then deleted; write ``ts, m = train_step(ts)``.
+    model buffer (80 MB for the spots preset; on the 2-core CPU the spots train_step took
+    0.530 s instead of 0.552 s, benchmarks/RESULTS.md). The state passed in is then deleted; write ``ts, m = train_step(ts)``.
     Pass ``donate_state=False`` to call train_step more than once on the same state.
     Under an outer ``jax.jit``/``jax.vmap`` the donation is the outer function's choice.
     """
