@@ -298,7 +298,7 @@ class BKF:
 
     def causal_loss(
         self, params: ModelParams, obs: jax.Array, actions: jax.Array, key: jax.Array,
-        num_beliefs: int, num_targets: int, belief_l2: float,
+        num_beliefs: int, num_targets: int, belief_l2: float, window: int | None = None,
     ) -> tuple[jax.Array, jax.Array]:
         """Eq. 6 within one episode, every target scored only with beliefs from its past.
 
@@ -309,17 +309,43 @@ class BKF:
         leak-free split: every transition is context for the later ones and a target for
         the earlier ones, so information that shows up a few times in an episode (a
         spot revisited by a random walk) is learned without needing both episodes of a
-        pair to show it.
+        pair to show it. ``num_beliefs`` beliefs are sampled; a target is scored with
+        those of them from its past.
+
+        ``window`` W scores target n only with the W most recent beliefs, n - W < t <= n
+        (W = 1: phi_n alone, the one-step-ahead filtering loss; None: all past ones). With
+        a window every such belief is scored (``num_beliefs`` is not used) and the L2
+        term covers all beliefs of the episode. Why a window:
+        with all past beliefs, a target inside a spot that a random walk entered at step
+        e is scored mostly with beliefs from before e, which know nothing of that spot.
+        Those pairs are irreducible error, and their gradient is noise for the
+        measurement and prediction weights that should learn the spot; the informative
+        pairs (t > e) were ~10 % of an in-spot target's weight. Model-only training on
+        the spots preset's random walks (300 iterations) brought a first spot entry's
+        r_cur to 12 % of its pre-update error with all beliefs, 60-77 % with W = 1
+        (benchmarks/RESULTS.md).
         """
         steps = actions.shape[0]
         num_beliefs = min(num_beliefs, steps + 1)
         num_targets = min(num_targets, steps)
         k_belief, k_target = jax.random.split(key)
         beliefs = self.filter_sequence(params, obs[:-1], actions, obs[1:])
-        t = jnp.sort(jax.random.permutation(k_belief, steps + 1)[:num_beliefs])
         n = jax.random.permutation(k_target, steps)[:num_targets]
+        s, a, s_next = obs[:-1][n], actions[n], obs[1:][n]
+        if window is not None:
+            # phi_{n-W+1..n} of each target (those with t >= 0): (N, W, latent). Scoring
+            # them directly costs N*W predictions, less than the prefix sums below.
+            t = n[:, None] - jnp.arange(window)
+            exists = t >= 0
+            means = beliefs.mean[jnp.maximum(t, 0)]
+            b, c = self.prediction_head(params, s, a)
+            residual = params.stats.delta.normalize(s_next - s) - b
+            errors = jnp.sum((residual[:, None] - jnp.einsum("nol,nwl->nwo", c, means)) ** 2, axis=-1)
+            pred = jnp.sum(errors * exists) / jnp.maximum(jnp.sum(exists), 1)
+            return pred, self._belief_penalty(beliefs.mean, belief_l2)
+        t = jnp.sort(jax.random.permutation(k_belief, steps + 1)[:num_beliefs])
         means = beliefs.mean[t]
-        ee, ce, cc = self._quadratic_terms(params, obs[:-1][n], actions[n], obs[1:][n])
+        ee, ce, cc = self._quadratic_terms(params, s, a, s_next)
         # Target n is scored with the beliefs t <= n: with t sorted those are a prefix, so
         # the sums of their errors come from prefix sums of mu and mu mu^T (exact, and
         # O(K + N) instead of a (K, N) mask).

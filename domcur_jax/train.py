@@ -74,6 +74,10 @@ class ModelConfig:
     # "gapped" (one episode, interleaved with gaps), "both" (pair + gapped) or "causal"
     # (one episode, each target scored with the beliefs built before it; bkf.causal_loss).
     context: str = "pair"
+    # With context "causal": score each target only with the causal_window most recent
+    # beliefs built before it (1: the one-step-ahead filtering loss); None: all of them.
+    # Learned spots from random walks ~5x faster at 1 (bkf.causal_loss says why).
+    causal_window: int | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,12 +140,13 @@ class TrainConfig:
         for name, value in positive.items():
             if not isinstance(value, int) or value <= 0:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if self.model_warmup_epochs is not None and (
-            not isinstance(self.model_warmup_epochs, int) or self.model_warmup_epochs <= 0
-        ):
-            raise ValueError(
-                f"model_warmup_epochs must be a positive integer or None, got {self.model_warmup_epochs!r}"
-            )
+        optional_positive = {
+            "model_warmup_epochs": self.model_warmup_epochs,
+            "model.causal_window": self.model.causal_window,
+        }
+        for name, value in optional_positive.items():
+            if value is not None and (not isinstance(value, int) or value <= 0):
+                raise ValueError(f"{name} must be a positive integer or None, got {value!r}")
         for name, value in {"model_warmup": self.model_warmup, "clip_ramp": self.clip_ramp}.items():
             if not isinstance(value, int) or value < 0:
                 raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
@@ -462,7 +467,7 @@ def make_train(
             pred, l2 = pred + g_pred, l2 + g_l2
         if m.context == "causal":
             c_pred, c_l2 = within_episodes(lambda o, a, k: model.causal_loss(
-                params, o, a, k, m.num_beliefs, m.num_targets, m.belief_l2))
+                params, o, a, k, m.num_beliefs, m.num_targets, m.belief_l2, m.causal_window))
             pred, l2 = pred + c_pred, l2 + c_l2
         total = jnp.sum(weights * (pred + l2)) / jnp.maximum(jnp.sum(weights), 1.0)
         return total, jnp.sum(weights * pred) / jnp.maximum(jnp.sum(weights), 1.0)

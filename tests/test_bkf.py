@@ -117,18 +117,25 @@ def test_gapped_loss_keeps_targets_away_from_context(params, seed):
     assert np.isfinite(float(pred))
 
 
-def test_causal_loss_scores_each_target_only_with_beliefs_from_its_past(params):
+def _past_beliefs(n, window):
+    """The belief indices t that causal_loss scores target n with: n - W < t <= n."""
+    return range(0 if window is None else max(0, n - window + 1), n + 1)
+
+
+@pytest.mark.parametrize("window", [None, 1, 3])
+def test_causal_loss_scores_each_target_only_with_beliefs_from_its_past(params, window):
     """Against a direct double loop: target n with beliefs phi_0..phi_n (built from
-    transitions 0..t-1), never a belief that has seen transition n or later."""
+    transitions 0..t-1; with a window W only phi_{n-W+1}..phi_n), never a belief that
+    has seen transition n or later."""
     model = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16))
     steps = 12
     obs = jax.random.normal(jax.random.PRNGKey(3), (steps + 1, 3))
     actions = jax.random.normal(jax.random.PRNGKey(4), (steps, 2))
-    pred, l2 = model.causal_loss(params, obs, actions, jax.random.PRNGKey(5), 64, 64, 1e-3)
+    pred, l2 = model.causal_loss(params, obs, actions, jax.random.PRNGKey(5), 64, 64, 1e-3, window)
     beliefs = model.filter_sequence(params, obs[:-1], actions, obs[1:])
-    errors, means = [], []
+    errors = []
     for n in range(steps):
-        for t in range(n + 1):
+        for t in _past_beliefs(n, window):
             belief = bkf.Belief(mean=beliefs.mean[t], var=beliefs.var[t])
             errors.append(float(model.prediction_error(params, belief, obs[n], actions[n], obs[n + 1])))
     np.testing.assert_allclose(float(pred), np.mean(errors), rtol=1e-5)
@@ -136,11 +143,12 @@ def test_causal_loss_scores_each_target_only_with_beliefs_from_its_past(params):
     # A target's outcome never reaches the beliefs it is scored with: changing the last
     # state (the outcome of the last target only) moves the loss only through residuals.
     moved = obs.at[-1].add(5.0)
-    grad = jax.grad(lambda o: model.causal_loss(params, o, actions, jax.random.PRNGKey(5), 64, 64, 0.0)[0])
+    grad = jax.grad(lambda o: model.causal_loss(params, o, actions, jax.random.PRNGKey(5), 64, 64, 0.0, window)[0])
     g_direct = grad(moved)[-1]
     b, c = model.prediction_head(params, moved[-2], actions[-1])
     residuals = jnp.stack([
-        params.stats.delta.normalize(moved[-1] - moved[-2]) - b - c @ beliefs.mean[t] for t in range(steps)
+        params.stats.delta.normalize(moved[-1] - moved[-2]) - b - c @ beliefs.mean[t]
+        for t in _past_beliefs(steps - 1, window)
     ])
     expected = 2 * jnp.sum(residuals, axis=0) / len(errors) / params.stats.delta.std
     np.testing.assert_allclose(g_direct, expected, rtol=1e-4, atol=1e-6)
@@ -174,22 +182,25 @@ def test_pair_loss_equals_the_mean_error_of_every_belief_on_every_target(params)
                                rtol=1e-5)
 
 
-@pytest.mark.parametrize("num_beliefs,num_targets", [(4, 6), (13, 3), (1, 12)])
+@pytest.mark.parametrize("num_beliefs,num_targets,window", [(4, 6, None), (13, 3, None), (1, 12, None),
+                                                          (9, 10, 2), (13, 12, 5)])
 def test_subsampled_causal_loss_scores_the_sampled_past_beliefs_of_each_sampled_target(
-    params, num_beliefs, num_targets
+    params, num_beliefs, num_targets, window
 ):
-    """The prefix-sum form of causal_loss against a direct loop over the sampled pairs."""
+    """causal_loss with sampled beliefs and targets against a direct loop over the pairs."""
     model = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16))
     steps = 12
     obs = jax.random.normal(jax.random.PRNGKey(30), (steps + 1, 3))
     actions = jax.random.normal(jax.random.PRNGKey(31), (steps, 2))
     key = jax.random.PRNGKey(32)
-    pred, _ = model.causal_loss(params, obs, actions, key, num_beliefs, num_targets, 1e-3)
+    pred, _ = model.causal_loss(params, obs, actions, key, num_beliefs, num_targets, 1e-3, window)
     k_belief, k_target = jax.random.split(key)  # the same draws as causal_loss
     ts = np.asarray(jax.random.permutation(k_belief, steps + 1)[:num_beliefs])
     ns = np.asarray(jax.random.permutation(k_target, steps)[:num_targets])
     beliefs = model.filter_sequence(params, obs[:-1], actions, obs[1:])
-    pairs = [(t, n) for t in ts for n in ns if t <= n]
+    if window is not None:  # a window scores every belief in it, sampled or not
+        ts = range(steps + 1)
+    pairs = [(t, n) for t in ts for n in ns if t in _past_beliefs(n, window)]
     assert pairs
     np.testing.assert_allclose(float(pred), _direct_mean_error(model, params, beliefs, pairs, obs, actions),
                                rtol=1e-5)

@@ -203,6 +203,13 @@ def test_bad_model_warmup_epochs_is_refused():
         dataclasses.replace(CONFIG, model_warmup_epochs=0)
 
 
+@pytest.mark.parametrize("window", [0, -2, 1.5])
+def test_bad_causal_window_is_refused(window):
+    model = dataclasses.replace(CONFIG.model, context="causal", causal_window=window)
+    with pytest.raises(ValueError, match=f"model.causal_window must be a positive integer or None, got {window}"):
+        dataclasses.replace(CONFIG, model=model)
+
+
 def test_model_random_fraction_plays_random_pairs_for_the_model_only():
     config = dataclasses.replace(CONFIG, model_random_fraction=0.5, random_action_std=5.0)
     assert config.model_random_pairs == 4  # of 8 pairs
