@@ -17,7 +17,6 @@ finished variant is appended to ``--json`` as one line, so a cut run keeps what 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import time
 
@@ -29,20 +28,6 @@ from domcur_jax import compilation_cache
 from domcur_jax.train import make_collect, make_train
 from experiments.configs import presets
 from experiments.summaries import SUMMARIES
-
-
-def variant_config(preset: presets.Preset, overrides: dict):
-    """(TrainConfig, iterations) of ``preset`` with ``overrides`` applied."""
-    overrides = dict(overrides)
-    iterations = overrides.pop("iterations", preset.iterations)
-    base = preset.train
-    config = dataclasses.replace(
-        base,
-        model=dataclasses.replace(base.model, **overrides.pop("model", {})),
-        ppo=dataclasses.replace(base.ppo, **overrides.pop("ppo", {})),
-        **overrides,
-    )
-    return config, iterations
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -63,7 +48,7 @@ def main(argv: list[str] | None = None) -> None:
         with open(args.variants) as f:
             variants = json.load(f)
         preset = presets.get(args.env, args.preset)
-        built = [(name, *variant_config(preset, overrides)) for name, overrides in variants]
+        built = [(name, *presets.with_overrides(preset, overrides)) for name, overrides in variants]
     except (OSError, ValueError, TypeError) as e:
         p.error(f"bad --variants file {args.variants!r}: {e}")
     compilation_cache.enable()

@@ -9,6 +9,7 @@ import pytest
 
 import envs
 from domcur_jax import bkf
+from domcur_jax.evaluation import collectors
 
 MODEL = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16))
 
@@ -260,22 +261,7 @@ def test_bkf_learns_a_hidden_offset():
 SPOTS = envs.make("spots")
 
 
-def spots_tour(key, xi):
-    """Scripted episodes that visit the honeypot and all three spots in a random order."""
-    targets = jnp.concatenate([SPOTS.spot_centres, SPOTS.honeypot_centre[None]])
-    order = jax.random.permutation(key, 4)
-    state = SPOTS.reset(key, xi)
-
-    def step(carry, k):
-        state, visited = carry
-        goal = targets[order[jnp.minimum(visited, 3)]]
-        action = 8.0 * (goal - state.obs[:2]) + 5.0 * jax.random.normal(k, (2,))
-        new = SPOTS.step(state, action)
-        visited = visited + (jnp.linalg.norm(new.obs[:2] - goal) < 0.7)
-        return (new, visited), (state.obs, action)
-
-    (final, _), (obs, actions) = jax.lax.scan(step, (state, 0), jax.random.split(key, SPOTS.episode_length))
-    return jnp.concatenate([obs, final.obs[None]]), actions
+spots_tour = functools.partial(collectors.spots_tour, SPOTS)  # (key, xi) -> (obs, actions)
 
 
 @functools.lru_cache(maxsize=1)

@@ -263,6 +263,32 @@ def collect_uniform(env: Any, num_episodes: int, key: jax.Array, num_steps: int 
                                   next_obs=np.asarray(s2, np.float32), xi=np.asarray(xi, np.float32))
 
 
+def spots_tour(env: Any, key: jax.Array, xi: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """One scripted spots episode that visits the honeypot and all three spots in a random
+    order: ``(obs (T+1, 3), actions (T, 2))``; pure, jit/vmap-able.
+
+    A probe of what a model has learned (every spot is entered from outside once, then
+    the honeypot), not one of the paper's collectors. Each goal counts as visited within
+    0.7 of its centre; the action is a proportional step towards the goal plus N(0, 5^2)
+    noise, clipped by the env.
+    """
+    _require_spots(env, "the spots tour")
+    targets = jnp.concatenate([env.spot_centres, env.honeypot_centre[None]])
+    order = jax.random.permutation(key, 4)
+    state = env.reset(key, xi)
+
+    def step(carry, k):
+        state, visited = carry
+        goal = targets[order[jnp.minimum(visited, 3)]]
+        action = 8.0 * (goal - state.obs[:2]) + 5.0 * jax.random.normal(k, (2,))
+        new = env.step(state, action)
+        visited = visited + (jnp.linalg.norm(new.obs[:2] - goal) < 0.7)
+        return (new, visited), (state.obs, action)
+
+    (final, _), (obs, actions) = jax.lax.scan(step, (state, 0), jax.random.split(key, env.episode_length))
+    return jnp.concatenate([obs, final.obs[None]]), actions
+
+
 # --- reaching (findbox) --------------------------------------------------------------------
 
 

@@ -149,3 +149,19 @@ def get(env_name: str, preset: str = "auto") -> Preset:
     if preset == "auto":
         preset = "cpu" if jax.default_backend() == "cpu" else "gpu"
     return _BUILDERS[env_name](preset)
+
+def with_overrides(preset: Preset, overrides: dict) -> tuple[TrainConfig, int]:
+    """(TrainConfig, iterations) of ``preset`` with ``overrides`` applied: TrainConfig
+    fields, nested ``"model"`` / ``"ppo"`` dicts for ModelConfig / PPOConfig fields, and
+    ``"iterations"`` for the run length. Unknown fields raise TypeError, bad values
+    ValueError (from the config's own checks)."""
+    overrides = dict(overrides)
+    iterations = overrides.pop("iterations", preset.iterations)
+    base = preset.train
+    config = dataclasses.replace(
+        base,
+        model=dataclasses.replace(base.model, **overrides.pop("model", {})),
+        ppo=dataclasses.replace(base.ppo, **overrides.pop("ppo", {})),
+        **overrides,
+    )
+    return config, iterations
