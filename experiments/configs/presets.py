@@ -26,27 +26,28 @@ class Preset:
 def _spots(name: str) -> Preset:
     # Tuned on the 2-core CPU (see the issue notes): a faster model (lr 3e-3, 8 passes)
     # than the library defaults, and a small entropy bonus.
-    # Why the causal context, the long model-only warm-up and the belief in the policy
-    # input (measured 2026-12-13, seed 0, 2 cores): from random-walk data the model learns
-    # the spots very slowly (the default pair context explained ~0.5 % of a first spot
-    # entry's error after 150 model-only iterations; its learned prior variance shrank and
-    # its Kalman gains stayed the same inside and outside the spots), so once PPO starts the
-    # policy drifts to whichever spot the model knows a little, the model learns that spot
-    # from the concentrated data and the others stay worth nothing: with pair context and a
-    # 60-iteration warm-up every run entered exactly one spot. The causal context learns
-    # the spots from random walks fastest (10-16 % after 300 iterations); with the belief
-    # in its input the policy can tell which spots it has measured. This combination
-    # entered two of the three spots in 100 % of evaluation episodes in 2 of 3 runs (one
-    # spot in the third, a 400-iteration warm-up); all three: not yet. The default command
-    # (cpu preset, code 333824c): 6 min 58 s, spot_entry_fraction [1, 0, 1], honeypot
-    # 2.4 % of steps. Over 4 seeds on an H100 (benchmarks/RESULTS.md, seed sweep) it entered
-    # two spots in 3 seeds and one in the fourth; no variant tried (larger buffer, more
-    # entropy, 2-4x the model passes) entered all three in any seed. Neither did (CPU,
-    # seed 0) a penalty keeping the policy mean in the clip box (ppo.mean_bound_coef),
-    # 4x the passes in the warm-up only (model_warmup_epochs=32), nor that plus a quarter
-    # of the pairs played randomly for the model (model_random_fraction=0.25): two spots
-    # each time, so these options stay off here.
-    model = ModelConfig(hidden=(64, 64), latent_size=8, learning_rate=3e-3, context="causal")
+    # Why the causal context with a one-belief window, the long model-only warm-up and the
+    # belief in the policy input (measured 2026-12-13/14, seed 0, 2 cores): from
+    # random-walk data the pair context learned the spots very slowly (~0.5 % of a first
+    # spot entry's error explained after 150 model-only iterations), and the causal
+    # context with every past belief only to 12 % after 300, because most of the beliefs
+    # it scores an in-spot target with predate the spot's entry. Scoring each target with
+    # the latest belief only (causal_window=1) reached 60-77 % in 300 iterations (and made
+    # train_step ~1.4x faster), so the policy starts with every spot worth about the same.
+    # With the belief in its input the policy can tell which spots it has measured.
+    # Outcome of the default command (code of 2026-12-14): spots [1, 1, 0], honeypot 0 %
+    # of steps, 5 min 14 s; the same maths before a reordering of the loss's float
+    # operations gave [1, 0.6, 0.98], honeypot 10 %. So the third spot is now a PPO
+    # exploration problem, not a model one: when PPO starts, the spot it will never
+    # visit is worth as much as the others (first-entry r_cur ~2 of an error of 2.5),
+    # but within 25 iterations the policy's mean saturates past the action clip on a
+    # two-spot route that ends parked in a corner, and it never returns. Continuing from
+    # one warm-up (benchmarks/RESULTS.md) with a policy mean bound (ppo.mean_bound_coef
+    # 1 or 10), entropy 0.03-0.05, PPO lr 1e-4, a 200-iteration clip ramp, 512 envs, or a
+    # quarter of random pairs for the model (model_random_fraction=0.25, which keeps the
+    # unvisited spot's value at ~1.9 to the end) all still ended on two spots (all three
+    # in <= 6 % of episodes), so none of these is on here.
+    model = ModelConfig(hidden=(64, 64), latent_size=8, learning_rate=3e-3, context="causal", causal_window=1)
     common = dict(model=model, model_warmup=300, clip_ramp=60, model_epochs=8, policy_input="state_belief")
     if name == "cpu":
         return Preset(
@@ -149,6 +150,7 @@ def get(env_name: str, preset: str = "auto") -> Preset:
     if preset == "auto":
         preset = "cpu" if jax.default_backend() == "cpu" else "gpu"
     return _BUILDERS[env_name](preset)
+
 
 def with_overrides(preset: Preset, overrides: dict) -> tuple[TrainConfig, int]:
     """(TrainConfig, iterations) of ``preset`` with ``overrides`` applied: TrainConfig
