@@ -11,8 +11,9 @@ PPOConfig fields and ``"iterations"`` for the run length, e.g.
 variant trains in one vmapped train_step (cheap on a GPU, where one seed leaves the card
 mostly idle; seed s starts from the same key as ``experiments.run --seed s``, though
 batched float arithmetic can make its run differ), then 100 fresh episodes per seed are
-summarised as ``experiments.run`` does. A variant starts only while ``--time-budget`` seconds have not passed; each
-finished variant is appended to ``--json`` as one line, so a cut run keeps what it did.
+summarised as ``experiments.run`` does. A variant starts only while ``--time-budget``
+seconds have not passed; each finished variant is appended to ``--json`` as one line, so
+a cut run keeps what it did.
 """
 from __future__ import annotations
 

@@ -99,7 +99,8 @@ def main(argv: list[str] | None = None) -> None:
                 "honeypot_eps_pre": float(pre[honeypot].mean()),
             }
             probes.append(probe)
-            spots = "  ".join(f"{r:.3f}/{e:.2f}" for r, e in zip(probe["first_entry_r_cur"], probe["first_entry_eps_pre"]))
+            pairs = zip(probe["first_entry_r_cur"], probe["first_entry_eps_pre"])
+            spots = "  ".join(f"{r:.3f}/{e:.2f}" for r, e in pairs)
             print(f"it {it:4d} ({probe['seconds']:.0f} s) model loss {probe['model_loss']:.3f} | first entry "
                   f"r_cur/eps_pre per spot {spots} | honeypot {probe['honeypot_r_cur']:.4f}/"
                   f"{probe['honeypot_eps_pre']:.2f}", flush=True)

@@ -315,14 +315,16 @@ class BKF:
         ``window`` W scores target n only with the W most recent beliefs, n - W < t <= n
         (W = 1: phi_n alone, the one-step-ahead filtering loss; None: all past ones). With
         a window every such belief is scored (``num_beliefs`` is not used) and the L2
-        term covers all beliefs of the episode. Why a window:
-        with all past beliefs, a target inside a spot that a random walk entered at step
-        e is scored mostly with beliefs from before e, which know nothing of that spot.
-        Those pairs are irreducible error, and their gradient is noise for the
-        measurement and prediction weights that should learn the spot; the informative
-        pairs (t > e) were ~10 % of an in-spot target's weight. Model-only training on
-        the spots preset's random walks (300 iterations) brought a first spot entry's
-        r_cur to 12 % of its pre-update error with all beliefs, 60-77 % with W = 1
+        term covers all beliefs of the episode.
+
+        Why a window: with all past beliefs, a target inside a spot that a random walk
+        entered at step e is scored mostly with beliefs from before e, which know nothing
+        of that spot. Those pairs are irreducible error, and their gradient is noise for
+        the measurement and prediction weights that should learn the spot; the
+        informative pairs (t > e) were ~10 % of an in-spot target's weight. Model-only
+        training on the spots preset's random walks (300 iterations,
+        benchmarks/spots_model_probe.py) brought a first spot entry's r_cur to 7-12 % of
+        its pre-update error with all beliefs and to 59-77 % with W = 1
         (benchmarks/RESULTS.md).
         """
         steps = actions.shape[0]

@@ -76,7 +76,8 @@ class ModelConfig:
     context: str = "pair"
     # With context "causal": score each target only with the causal_window most recent
     # beliefs built before it (1: the one-step-ahead filtering loss); None: all of them.
-    # Learned spots from random walks ~5x faster at 1 (bkf.causal_loss says why).
+    # At 1 the spots model learned from random walks several times faster
+    # (bkf.causal_loss says why and by how much).
     causal_window: int | None = None
 
 
@@ -335,7 +336,8 @@ def make_train(
     With ``donate_state`` (the default) train_step donates its input state to XLA, so the
     new state is written into the old one's memory: without it every call copies the whole
     model buffer (80 MB for the spots preset; on the 2-core CPU the spots train_step took
-    0.530 s instead of 0.552 s, benchmarks/RESULTS.md). The state passed in is then deleted; write ``ts, m = train_step(ts)``.
+    0.530 s instead of 0.552 s, benchmarks/RESULTS.md). The state passed in is then
+    deleted; write ``ts, m = train_step(ts)``.
     Pass ``donate_state=False`` to call train_step more than once on the same state.
     Under an outer ``jax.jit``/``jax.vmap`` the donation is the outer function's choice.
     """

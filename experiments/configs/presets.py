@@ -30,9 +30,9 @@ def _spots(name: str) -> Preset:
     # belief in the policy input (measured 2026-12-13/14, seed 0, 2 cores): from
     # random-walk data the pair context learned the spots very slowly (~0.5 % of a first
     # spot entry's error explained after 150 model-only iterations), and the causal
-    # context with every past belief only to 12 % after 300, because most of the beliefs
+    # context with every past belief only to 7-12 % after 300, because most of the beliefs
     # it scores an in-spot target with predate the spot's entry. Scoring each target with
-    # the latest belief only (causal_window=1) reached 60-77 % in 300 iterations (and made
+    # the latest belief only (causal_window=1) reached 59-77 % in 300 iterations (and made
     # train_step ~1.4x faster), so the policy starts with every spot worth about the same.
     # With the belief in its input the policy can tell which spots it has measured.
     # Outcome of the default command (code of 2026-12-14): spots [1, 1, 0], honeypot 0 %
