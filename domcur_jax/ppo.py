@@ -38,6 +38,13 @@ class PPOConfig:
     # the clip, where every sampled action is the same applied action and the exploration
     # noise stops exploring. 0 (the default) is plain PPO.
     mean_bound_coef: float = 0.0
+    # Exponent beta of the exploration noise's 1/f^beta spectrum along an episode
+    # (domcur_jax/noise.py): 0 (the default) is white noise, plain PPO; 1 is pink noise,
+    # whose excursions keep a direction for many steps. Each step's noise is still N(0, 1),
+    # so log-probabilities are unchanged. On spots, pink noise (seed 0, CPU, 2026-12-16)
+    # made things worse: its warm-up random walks taught the BKF nothing about the spots
+    # (first-entry r_cur ~0 instead of ~2), so it is off in every preset.
+    noise_exponent: float = 0.0
 
 
 @struct.dataclass
@@ -98,13 +105,21 @@ def gaussian_entropy(log_std: jax.Array) -> jax.Array:
     return jnp.sum(log_std + 0.5 * jnp.log(2 * jnp.pi * jnp.e), axis=-1)
 
 
+def action_from_noise(
+    params: PPOParams, config: PPOConfig, x: jax.Array, noise: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """(u, log pi(u | x)) with u = mu(x) + sigma * noise, noise ~ N(0, 1) per element
+    (white, or one step of a coloured sequence: domcur_jax/noise.py)."""
+    mean = policy_mean(params, config, x)
+    u = mean + jnp.exp(params.log_std) * noise
+    return u, gaussian_log_prob(mean, params.log_std, u)
+
+
 def sample_action(
     params: PPOParams, config: PPOConfig, x: jax.Array, key: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
-    """(u, log pi(u | x)) for a batch of inputs x."""
-    mean = policy_mean(params, config, x)
-    u = mean + jnp.exp(params.log_std) * jax.random.normal(key, mean.shape)
-    return u, gaussian_log_prob(mean, params.log_std, u)
+    """(u, log pi(u | x)) for a batch of inputs x, with white noise drawn from key."""
+    return action_from_noise(params, config, x, jax.random.normal(key, x.shape[:-1] + params.log_std.shape))
 
 
 def gae(

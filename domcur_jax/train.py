@@ -49,6 +49,7 @@ from flax import struct
 
 from domcur_jax import batching, bkf, ppo, rewards
 from domcur_jax.buffer import EpisodeBuffer, device_memory_bytes, episode_bytes, fit_capacity
+from domcur_jax.noise import coloured_normal
 from domcur_jax.normalizer import RunningStats
 
 METHODS = ("domain_curiosity", "curiosity", "random", "task")
@@ -162,6 +163,10 @@ class TrainConfig:
             )
         if self.random_action_std <= 0:
             raise ValueError(f"random_action_std must be > 0, got {self.random_action_std!r}")
+        if not self.ppo.noise_exponent >= 0:  # also rejects NaN
+            raise ValueError(
+                f"ppo.noise_exponent must be >= 0 (0: white noise), got {self.ppo.noise_exponent!r}"
+            )
         if self.num_envs % 2:
             raise ValueError(
                 f"num_envs must be even (episodes come in pairs sharing xi), got {self.num_envs}"
@@ -290,17 +295,23 @@ def make_collect(
         prior = model.prior(ts.model)  # line 6
         belief = jax.tree.map(lambda p: jnp.broadcast_to(p, (num_envs,) + p.shape), prior)
 
-        def env_step_fn(carry, step_key):
+        def policy_actions(x: jax.Array, step_key: jax.Array, step_noise: jax.Array | None):
+            if step_noise is None:  # white noise drawn per step (plain PPO)
+                return ppo.sample_action(ts.policy, config.ppo, x, step_key)
+            return ppo.action_from_noise(ts.policy, config.ppo, x, step_noise)
+
+        def env_step_fn(carry, xs):
             state, belief = carry
+            step_key, step_noise = xs
             x = policy_inputs(ts, state.obs, belief)
             if config.method == "random":
                 u = random_actions(step_key)
                 log_prob = jnp.zeros(num_envs)
             elif random_envs is None:
-                u, log_prob = ppo.sample_action(ts.policy, config.ppo, x, step_key)  # line 8
+                u, log_prob = policy_actions(x, step_key, step_noise)  # line 8
             else:
                 k_policy, k_random = jax.random.split(step_key)
-                u, log_prob = ppo.sample_action(ts.policy, config.ppo, x, k_policy)
+                u, log_prob = policy_actions(x, k_policy, step_noise)
                 u = jnp.where(random_envs[:, None], random_actions(k_random), u)
             # The env clips actions to its limits; the model (and the buffer) must see the
             # action that was applied, or it is scored on - and the policy rewarded for -
@@ -318,9 +329,15 @@ def make_collect(
             )
             return (next_state, next_belief), out
 
-        (final, _), out = jax.lax.scan(
-            env_step_fn, (state, belief), jax.random.split(k_act, env.episode_length)
-        )
+        step_keys = jax.random.split(k_act, env.episode_length)
+        noise = None  # white: each step draws its own
+        if config.ppo.noise_exponent > 0 and config.method != "random":
+            # one coloured sequence per episode and action dimension, drawn up front
+            noise = coloured_normal(
+                jax.random.fold_in(k_act, 1), config.ppo.noise_exponent, env.episode_length,
+                (num_envs, env.action_size),
+            )
+        (final, _), out = jax.lax.scan(env_step_fn, (state, belief), (step_keys, noise))
         obs = jnp.concatenate([out.pop("obs"), final.obs[None]])
         return Rollout(obs=obs, xi=xi, **out)
 

@@ -114,6 +114,26 @@ def test_other_model_contexts_train(context):
     assert np.all(np.isfinite(losses)) and np.mean(losses[-2:]) < losses[0]
 
 
+@pytest.mark.parametrize("exponent", [0.0, 1.0])
+def test_coloured_noise_correlates_the_actions_and_keeps_per_step_log_probs(exponent):
+    from domcur_jax import ppo
+
+    config = dataclasses.replace(CONFIG, ppo=dataclasses.replace(CONFIG.ppo, noise_exponent=exponent))
+    ts = make_train(ENV, config)[0](jax.random.PRNGKey(0))
+    rollout = jax.jit(make_collect(ENV, config))(ts, jax.random.PRNGKey(1))
+    mean = ppo.policy_mean(ts.policy, config.ppo, rollout.policy_inputs)
+    # log pi is the per-step Gaussian marginal's, whatever the noise's colour.
+    np.testing.assert_allclose(
+        rollout.log_probs, ppo.gaussian_log_prob(mean, ts.policy.log_std, rollout.unit_actions), rtol=1e-5, atol=1e-5
+    )
+    n = np.asarray((rollout.unit_actions - mean) / jnp.exp(ts.policy.log_std))  # the noise, (T, B, A)
+    lag1 = np.mean(n[1:] * n[:-1]) / np.mean(n**2)
+    if exponent == 0:
+        assert abs(lag1) < 0.15  # white: 19 x 16 x 2 pairs, standard error ~0.04
+    else:
+        assert lag1 > 0.35  # pink over 20 steps: rho(1) = 0.51 from the spectrum
+
+
 def test_model_and_buffer_see_the_applied_clipped_action():
     """The policy's raw samples exceed the env's limit; the env clips them, and the model
     must be given (and the buffer must keep) the action that was applied."""
@@ -169,6 +189,7 @@ def test_nonfinite_episodes_are_masked_and_parameters_stay_finite():
         (dict(env_batching="threads"), "unknown env_batching"),
         (dict(model_warmup=-1), "model_warmup must be a non-negative integer"),
         (dict(model=ModelConfig(context="future")), "unknown model.context 'future'"),
+        (dict(ppo=PPOConfig(noise_exponent=-0.5)), r"ppo.noise_exponent must be >= 0 \(0: white noise\), got -0.5"),
     ],
 )
 def test_config_rejects_bad_values(change, message):
