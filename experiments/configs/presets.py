@@ -46,7 +46,12 @@ def _spots(name: str) -> Preset:
     # 1 or 10), entropy 0.03-0.05, PPO lr 1e-4, a 200-iteration clip ramp, 512 envs, or a
     # quarter of random pairs for the model (model_random_fraction=0.25, which keeps the
     # unvisited spot's value at ~1.9 to the end) all still ended on two spots (all three
-    # in <= 6 % of episodes), so none of these is on here.
+    # in <= 6 % of episodes), so none of these is on here. Nor did (2026-12-16) a
+    # state-only policy input (one seed [1, 1, 1] under vmap, the same seed unbatched
+    # [0, 0, 1]), gamma 0.9, a 10x lower PPO learning rate or pink exploration noise: the
+    # policy leaves all but one or two spots within 25-50 PPO iterations because a small
+    # bias of the action mean moves every 100-step episode by metres, and staying inside
+    # the first spot found keeps paying r_cur (benchmarks/RESULTS.md).
     model = ModelConfig(hidden=(64, 64), latent_size=8, learning_rate=3e-3, context="causal", causal_window=1)
     common = dict(model=model, model_warmup=300, clip_ramp=60, model_epochs=8, policy_input="state_belief")
     if name == "cpu":
