@@ -55,8 +55,8 @@ def _spots(name: str) -> Preset:
     # Hidden layers (128, 128) instead of (64, 64) (2026-12-16, seed 0, CPU): the larger
     # model pays less for hovering in a spot (1.1 instead of 2.9 over 76 steps, model-only
     # probe) and the default command entered all three spots in 100 % of evaluation
-    # episodes with 0.8 % of steps in the honeypot; but it is ~2.5x slower (train_step
-    # ~20,000 env-steps/s on 2 cores, 15 min 6 s for the command) and other seeds are
+    # episodes with 0.8 % of steps in the honeypot; but it is ~3x slower (train_step
+    # 16,950 env-steps/s on 2 cores, 15 min 6 s for the command) and other seeds are
     # unmeasured.
     model = ModelConfig(hidden=(128, 128), latent_size=8, learning_rate=3e-3, context="causal", causal_window=1)
     common = dict(model=model, model_warmup=300, clip_ramp=60, model_epochs=8, policy_input="state_belief")
