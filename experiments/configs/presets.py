@@ -56,8 +56,8 @@ def _spots(name: str) -> Preset:
     # model pays less for hovering in a spot (1.1 instead of 2.9 over 76 steps, model-only
     # probe) and the default command entered all three spots in 100 % of evaluation
     # episodes with 0.8 % of steps in the honeypot; but it is ~3x slower (train_step
-    # 16,950 env-steps/s on 2 cores, 15 min 6 s for the command) and other seeds are
-    # unmeasured.
+    # 16,950 env-steps/s on 2 cores, 15 min 6 s for the command), and seed 1 entered all
+    # three in only 31 % of episodes (6 % honeypot steps).
     model = ModelConfig(hidden=(128, 128), latent_size=8, learning_rate=3e-3, context="causal", causal_window=1)
     common = dict(model=model, model_warmup=300, clip_ramp=60, model_epochs=8, policy_input="state_belief")
     if name == "cpu":
