@@ -29,7 +29,7 @@ def spectrum_scales(length: int, exponent: float) -> np.ndarray:
     every frequency carries the power its f^(-exponent) asks for."""
     if length < 1:
         raise ValueError(f"noise length must be >= 1, got {length}")
-    if exponent < 0:
+    if not exponent >= 0:  # also rejects NaN
         raise ValueError(f"noise exponent must be >= 0, got {exponent}")
     freqs = np.fft.rfftfreq(length)
     freqs[0] = freqs[1] if length > 1 else 1.0

@@ -53,7 +53,7 @@ def test_marginal_std_matches_the_fft_draw_without_normalisation():
     assert raw.std() == pytest.approx(noise.marginal_std(length, exponent), rel=0.01)
 
 
-@pytest.mark.parametrize("length, exponent, message", [(0, 1.0, "length must be >= 1"), (10, -1.0, "exponent must be >= 0")])
+@pytest.mark.parametrize("length, exponent, message", [(0, 1.0, "length must be >= 1"), (10, -1.0, "exponent must be >= 0"), (10, float("nan"), "exponent must be >= 0")])
 def test_bad_arguments_are_refused(length, exponent, message):
     with pytest.raises(ValueError, match=message):
         noise.spectrum_scales(length, exponent)
