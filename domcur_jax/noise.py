@@ -1,7 +1,8 @@
 """Temporally correlated ("coloured") Gaussian exploration noise along an episode.
 
 PPO's Gaussian policy draws u_t = mu(x_t) + sigma * n_t. Plain PPO takes n_t white
-(independent per step). With ``PPOConfig.noise_exponent`` = beta > 0 the sequence
+(independent per step). With ``PPOConfig.noise_exponent`` = beta > 0 (``domcur_jax.train``
+uses it after the model-only warm-up; the warm-up stays white) the sequence
 n_1..n_T of each episode and action dimension is instead a stationary Gaussian process
 with power spectrum ~ 1/f^beta (beta = 1: pink noise; larger beta: slower drifts), so
 exploration keeps a direction for many steps instead of averaging out. Every n_t is still

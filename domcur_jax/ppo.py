@@ -41,9 +41,11 @@ class PPOConfig:
     # Exponent beta of the exploration noise's 1/f^beta spectrum along an episode
     # (domcur_jax/noise.py): 0 (the default) is white noise, plain PPO; 1 is pink noise,
     # whose excursions keep a direction for many steps. Each step's noise is still N(0, 1),
-    # so log-probabilities are unchanged. On spots, pink noise (seed 0, CPU, 2026-12-16)
-    # made things worse: its warm-up random walks taught the BKF nothing about the spots
-    # (first-entry r_cur ~0 instead of ~2), so it is off in every preset.
+    # so log-probabilities are unchanged. The training loop (domcur_jax.train) colours the
+    # noise only after the model-only warm-up: pink noise from the start (spots, seed 0,
+    # CPU, 2026-12-16) made warm-up random walks that taught the BKF nothing about the
+    # spots (first-entry r_cur ~0 instead of ~2). After the warm-up it is what keeps the
+    # spots policy exploring (the spots presets use 1; benchmarks/RESULTS.md).
     noise_exponent: float = 0.0
 
 

@@ -332,11 +332,16 @@ def make_collect(
         step_keys = jax.random.split(k_act, env.episode_length)
         noise = None  # white: each step draws its own
         if config.ppo.noise_exponent > 0 and config.method != "random":
-            # one coloured sequence per episode and action dimension, drawn up front
-            noise = coloured_normal(
+            # One coloured sequence per episode and action dimension, drawn up front, from
+            # the end of the model warm-up on. The warm-up's episodes only feed the model
+            # (the clip is 0) and keep white noise: on spots the white random walks taught
+            # the model the spots, pink-noise walks almost nothing (benchmarks/RESULTS.md).
+            coloured = coloured_normal(
                 jax.random.fold_in(k_act, 1), config.ppo.noise_exponent, env.episode_length,
                 (num_envs, env.action_size),
             )
+            white = jax.random.normal(jax.random.fold_in(k_act, 2), coloured.shape)
+            noise = jnp.where(ts.iteration >= config.model_warmup, coloured, white)
         (final, _), out = jax.lax.scan(env_step_fn, (state, belief), (step_keys, noise))
         obs = jnp.concatenate([out.pop("obs"), final.obs[None]])
         return Rollout(obs=obs, xi=xi, **out)

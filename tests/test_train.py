@@ -114,12 +114,17 @@ def test_other_model_contexts_train(context):
     assert np.all(np.isfinite(losses)) and np.mean(losses[-2:]) < losses[0]
 
 
-@pytest.mark.parametrize("exponent", [0.0, 1.0])
-def test_coloured_noise_correlates_the_actions_and_keeps_per_step_log_probs(exponent):
+@pytest.mark.parametrize(
+    "exponent, iteration, coloured",
+    [(0.0, 2, False), (1.0, 2, True), (1.0, 1, False)],  # CONFIG.model_warmup = 2: iteration 1 is warm-up
+)
+def test_coloured_noise_correlates_the_actions_and_keeps_per_step_log_probs(exponent, iteration, coloured):
+    """Coloured noise after the model warm-up only; the warm-up's model data stay white."""
     from domcur_jax import ppo
 
     config = dataclasses.replace(CONFIG, ppo=dataclasses.replace(CONFIG.ppo, noise_exponent=exponent))
     ts = make_train(ENV, config)[0](jax.random.PRNGKey(0))
+    ts = ts.replace(iteration=jnp.full_like(ts.iteration, iteration))
     rollout = jax.jit(make_collect(ENV, config))(ts, jax.random.PRNGKey(1))
     mean = ppo.policy_mean(ts.policy, config.ppo, rollout.policy_inputs)
     # log pi is the per-step Gaussian marginal's, whatever the noise's colour.
@@ -128,10 +133,10 @@ def test_coloured_noise_correlates_the_actions_and_keeps_per_step_log_probs(expo
     )
     n = np.asarray((rollout.unit_actions - mean) / jnp.exp(ts.policy.log_std))  # the noise, (T, B, A)
     lag1 = np.mean(n[1:] * n[:-1]) / np.mean(n**2)
-    if exponent == 0:
-        assert abs(lag1) < 0.15  # white: 19 x 16 x 2 pairs, standard error ~0.04
-    else:
+    if coloured:
         assert lag1 > 0.35  # pink over 20 steps: rho(1) = 0.51 from the spectrum
+    else:
+        assert abs(lag1) < 0.15  # white: 19 x 16 x 2 pairs, standard error ~0.04
 
 
 def test_model_and_buffer_see_the_applied_clipped_action():
