@@ -24,7 +24,7 @@ class Preset:
 
 
 def _spots(name: str) -> Preset:
-    # Tuned on the 2-core CPU (see the issue notes): a faster model (lr 3e-3, 8 passes)
+    # Tuned on the 2-core CPU (see the issue notes): a faster model (lr 3e-3, 8 warm-up passes)
     # than the library defaults, and a small entropy bonus.
     # Why the causal context with a one-belief window, the long model-only warm-up and the
     # belief in the policy input (measured 2026-12-13/14, seed 0, 2 cores): from
@@ -48,28 +48,36 @@ def _spots(name: str) -> Preset:
     # unvisited spot's value at ~1.9 to the end) all still ended on two spots (all three
     # in <= 6 % of episodes), so none of these is on here. Nor did (2026-12-16) a
     # state-only policy input (one seed [1, 1, 1] under vmap, the same seed unbatched
-    # [0, 0, 1]), gamma 0.9, a 10x lower PPO learning rate or pink exploration noise: the
+    # [0, 0, 1]), gamma 0.9, a 10x lower PPO learning rate or pink noise from iteration 0: the
     # policy leaves all but one or two spots within 25-50 PPO iterations because a small
     # bias of the action mean moves every 100-step episode by metres, and staying inside
     # the first spot found keeps paying r_cur (benchmarks/RESULTS.md).
-    # Hidden layers (128, 128) instead of (64, 64) (2026-12-16, seed 0, CPU): the larger
-    # model pays less for hovering in a spot (1.1 instead of 2.9 over 76 steps, model-only
-    # probe) and the default command entered all three spots in 100 % of evaluation
-    # episodes with 0.8 % of steps in the honeypot; but it is ~3x slower (train_step
-    # 16,950 env-steps/s on 2 cores, 15 min 6 s for the command), and seed 1 entered all
-    # three in only 31 % of episodes (6 % honeypot steps).
+    # Hidden layers (128, 128) instead of (64, 64) (2026-12-16, CPU): the larger model pays
+    # less for hovering in a spot (1.1 instead of 2.9 over 76 steps, model-only probe).
+    # With 8 model passes per iteration throughout it entered all three spots with seed 0
+    # (100 % of episodes) but not seed 1 (31 %), at ~24,000 env-steps/s.
+    # Now (2026-12-16, later): 8 passes only in the model-only warm-up, then 2
+    # (model_warmup_epochs=8, model_epochs=2: the PPO-phase train_step ~2.2x faster), and
+    # pink exploration noise (noise_exponent=1) from the end of the warm-up on; the warm-up
+    # itself stays white (domcur_jax.train). Seeds 0-3 with `python -m experiments.run
+    # --env spots --seed s`: all three spots in 100 %, 100 %, 100 %, 51 % of evaluation
+    # episodes (seed 3 entered spot 0 in half of them), honeypot 0.5-8.5 % of steps, 7.5-8
+    # min each. The same with white noise: 0 %, 99 %, 0 %, 0 % (one spot never found, the
+    # collapse above). The pink noise's excursions keep the policy finding the spot its
+    # route would leave out; not every seed, so the result is still seed-dependent.
     model = ModelConfig(hidden=(128, 128), latent_size=8, learning_rate=3e-3, context="causal", causal_window=1)
-    common = dict(model=model, model_warmup=300, clip_ramp=60, model_epochs=8, policy_input="state_belief")
+    common = dict(model=model, model_warmup=300, clip_ramp=60, model_epochs=2, model_warmup_epochs=8,
+                  policy_input="state_belief")
     if name == "cpu":
         return Preset(
             "cpu",
-            TrainConfig(num_envs=256, ppo=PPOConfig(entropy_coef=0.01), **common),
+            TrainConfig(num_envs=256, ppo=PPOConfig(entropy_coef=0.01, noise_exponent=1.0), **common),
             iterations=700,
             description="small CPU run: 256 parallel episodes x 700 iterations (300 model-only)",
         )
     return Preset(
         "gpu",
-        TrainConfig(num_envs=4096, ppo=PPOConfig(entropy_coef=0.01, minibatches=16), **common),
+        TrainConfig(num_envs=4096, ppo=PPOConfig(entropy_coef=0.01, minibatches=16, noise_exponent=1.0), **common),
         iterations=700,
         description="GPU run: 4096 parallel episodes x 700 iterations (300 model-only; not run on a GPU yet)",
     )
