@@ -46,7 +46,11 @@ Collectors (``--collectors`` picks a subset; the reference is required)
 Defaults and why
 ----------------
 The cpu preset must fit ``--env spots`` in <= 30 min on 2 CPU cores *including* training the two
-policies. Measured on the 2-core dev CPU (JAX 0.10.2), the default command took 24 min 54 s
+policies. Measured on the 2-core dev CPU (JAX 0.10.2), the default command took 31 min 29 s on
+2026-12-16 with code 7b4b525 (policies 957 s for both with the spots preset's 700 iterations of
+2 model passes and pink noise after the warm-up, collection 43 s, Bayes 8 s, identifiers 439 s,
+next-state models 436 s: 1.5 min over, with evaluators 40 % slower than two days before at the
+same settings). It took 24 min 54 s
 on 2026-12-14 with code 333824c (policies 844 s for both with the spots preset's 700
 iterations, collection 18 s, Bayes 5 s, identifiers 309 s, next-state models 314 s for 7
 collectors x 2 seeds); with the model loss before 333824c it took 30 min 1 s (policies 515 +
