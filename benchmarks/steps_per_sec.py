@@ -12,8 +12,8 @@ fresh process ran up to 1.6x slower than later ones, 2026-12-16); compile times 
 reported separately. The train_step is timed in both of its phases, each from a fresh
 state: ``train_step_warmup`` at iteration 0 (the model-only warm-up: no policy change,
 ``model_warmup_epochs`` model passes) and ``train_step`` after the warm-up and the clip
-ramp (the PPO phase that most of a run is spent in, ``model_epochs`` passes). All parts are measured in one process so
-their ratios are comparable on a noisy machine. ``--parts env`` times only the
+ramp (the PPO phase, ``model_epochs`` passes). All parts are measured in one process
+so their ratios are comparable on a noisy machine. ``--parts env`` times only the
 environment (random actions, the config's batching mode); ``--batching`` overrides the
 preset's ``env_batching`` (e.g. to compare ``map`` and ``map_vmap`` on the CPU).
 """
