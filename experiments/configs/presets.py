@@ -18,7 +18,6 @@ class Preset:
     train: TrainConfig
     iterations: int
     description: str
-    eval_episodes: int = 100
     # Keyword overrides for ``envs.make`` (the experiment's environment set-up).
     env_overrides: dict = dataclasses.field(default_factory=dict)
 
@@ -107,7 +106,6 @@ def _findbox(name: str) -> Preset:
             iterations=150,
             description="SMALL CPU run (32 episodes x 150 iterations, ~10 min on 2 cores; far from "
                         "the paper's scale: use a GPU for that)",
-            eval_episodes=20,
             env_overrides=FINDBOX_SEARCH_START,
         )
     return Preset(
@@ -139,7 +137,6 @@ def _fetchslide(name: str) -> Preset:
             iterations=60,
             description="SMALL CPU run (32 episodes x 60 iterations; a smoke test of the whole "
                         "pipeline, not the paper's result: use a GPU for that)",
-            eval_episodes=20,
         )
     return Preset(
         "gpu",
