@@ -5,8 +5,10 @@
 1. samples xi for every episode, resets the environments and sets beliefs to the prior;
 2. scans the episode: sample a ~ pi(a|s); step; eps_pre with phi_t; phi_{t+1} = U(phi_t,
    s, a, s'); eps_post with phi_{t+1};
-3. turns the errors into rewards (``domcur_jax.rewards``) and updates the policy with
-   PPO (clip coefficient 0 during the model warm-up, then ramped);
+3. turns the errors into rewards (``domcur_jax.rewards``) and, after the model-only
+   warm-up (``model_warmup`` iterations, in which neither the policy nor the value
+   network nor the return statistics change, so the warm-up does not depend on the
+   method), updates the policy with PPO (clip coefficient ramped from 0);
 4. pushes the episodes into the model's replay buffer and makes ``model_epochs`` passes
    of model updates on episodes sampled from it (paper Eq. 6); ``model_warmup_epochs``
    optionally sets a different number of passes for the model-only warm-up iterations.
@@ -91,7 +93,7 @@ class TrainConfig:
     curiosity_lambda: float = 1e4  # lambda of the domain-curiosity / curiosity term
     control_cost_coef: float = 1e-3  # c
     contact_cost_coef: float = 1.0  # c_f
-    model_warmup: int = 20  # iterations with only model updates (clip = 0)
+    model_warmup: int = 20  # iterations with only model updates (no policy or value update)
     clip_ramp: int = 50  # iterations over which the clip goes from 0 to ppo.clip
     model_epochs: int = 4
     # Passes per iteration during the model-only warm-up (None: model_epochs). The warm-up
@@ -551,7 +553,19 @@ def make_train(
         reward = jnp.where(valid[None], intrinsic_rewards(rollout), 0.0)
         metrics: dict[str, jax.Array] = {}
         if config.method != "random":
-            ts, info = policy_update(ts, rollout, reward, policy_valid, k_policy)
+            # During the model-only warm-up nothing of the policy learns: not the value
+            # network, nor the return statistics. So the warm-up is the same for every
+            # method (its rewards go unused) and one warm-up can start several methods
+            # (experiments.evaluate trains curiosity from domain curiosity's). Under
+            # jax.vmap the cond becomes a select that computes both branches.
+            def learn(ts: TrainState) -> tuple[TrainState, dict]:
+                return policy_update(ts, rollout, reward, policy_valid, k_policy)
+
+            def frozen(ts: TrainState) -> tuple[TrainState, dict]:
+                info_shapes = jax.eval_shape(learn, ts)[1]
+                return ts, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), info_shapes)
+
+            ts, info = jax.lax.cond(ts.iteration >= config.model_warmup, learn, frozen, ts)
             metrics.update(info)
         weights_tb = jnp.broadcast_to(policy_valid[None], rollout.log_probs.shape)
         ts = ts.replace(obs_stats=ts.obs_stats.merge(rollout.obs[:-1], weights_tb))

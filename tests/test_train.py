@@ -97,13 +97,41 @@ def test_vmap_over_seeds_matches_separate_calls(train_fns):
     keys = jnp.stack([jax.random.PRNGKey(1), jax.random.PRNGKey(2)])
     batched = jax.vmap(init_fn)(keys)
     vstep = jax.jit(jax.vmap(train_step))
-    for _ in range(2):
+    iterations = CONFIG.model_warmup + 1  # the warm-up and one PPO update (the cond under vmap)
+    for _ in range(iterations):
         batched, metrics = vstep(batched)
     for i, seed in enumerate((1, 2)):
-        single, history = run(train_fns, seed, 2)
+        single, history = run(train_fns, seed, iterations)
         for x, y in zip(jax.tree.leaves(single), jax.tree.leaves(batched)):
             np.testing.assert_allclose(x, y[i], rtol=2e-4, atol=2e-5)
         assert float(metrics["model_loss"][i]) == pytest.approx(float(history[-1]["model_loss"]), rel=1e-3)
+
+
+def test_the_warmup_is_the_same_for_every_method_and_one_warmup_starts_both(train_fns):
+    # Nothing of the policy (nor the value net, nor the return statistics) learns during
+    # the model-only warm-up, so a domain-curiosity warm-up is a curiosity warm-up too:
+    # curiosity continued from it must equal curiosity trained from the start. That is
+    # what lets experiments.evaluate train both policies from one warm-up.
+    init_fn, dc_step = train_fns
+    _, cur_step = make_train(ENV, dataclasses.replace(CONFIG, method="curiosity"))
+    ts0 = init_fn(jax.random.PRNGKey(4))
+    policy0 = jax.device_get(ts0.policy)
+    dc, cur = ts0, jax.tree.map(jnp.copy, ts0)
+    for _ in range(CONFIG.model_warmup):
+        dc, dc_metrics = dc_step(dc)
+        cur, cur_metrics = cur_step(cur)
+    assert float(dc_metrics["episode_return"]) != float(cur_metrics["episode_return"])  # other rewards
+    for x, y in zip(jax.tree.leaves(dc), jax.tree.leaves(cur)):
+        np.testing.assert_array_equal(x, y)
+    for x, y in zip(jax.tree.leaves(policy0), jax.tree.leaves(dc.policy)):  # value net included
+        np.testing.assert_array_equal(x, y)
+    assert float(dc.return_stats.count) == 0.0
+    from_dc, _ = cur_step(dc)
+    from_start, _ = cur_step(cur)
+    for x, y in zip(jax.tree.leaves(from_dc), jax.tree.leaves(from_start)):
+        np.testing.assert_array_equal(x, y)
+    # and after the warm-up the policy does learn
+    assert any(not np.array_equal(x, y) for x, y in zip(jax.tree.leaves(policy0), jax.tree.leaves(from_dc.policy)))
 
 
 @pytest.mark.parametrize("context", ["gapped", "both", "causal"])
