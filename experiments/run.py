@@ -16,7 +16,7 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from experiments.cli import ArgumentParser, UsageError, run_main
 
@@ -130,6 +130,21 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
     )
 
 
+@dataclasses.dataclass(frozen=True)
+class WarmStart:
+    """A TrainState to continue from instead of a fresh ``init_fn`` state.
+
+    Meant for the end of another run's model-only warm-up: nothing of the policy learns
+    there, so the warm-up of a config that differs only in ``method`` is this run's own
+    (domcur_jax.train; tests/test_train.py checks that curiosity continued from a
+    domain-curiosity warm-up equals curiosity trained from the start). ``source`` says
+    where it came from; config.json records it, and metrics.jsonl starts after it.
+    """
+
+    state: Any  # TrainState
+    source: str
+
+
 def _config_record(plan: Plan) -> dict:
     import jax
 
@@ -142,9 +157,15 @@ def _config_record(plan: Plan) -> dict:
     }
 
 
-def execute(plan: Plan) -> dict:
-    """Train, checkpoint, evaluate; returns the summary (also written to summary.json)."""
+def execute(plan: Plan, warm_start: WarmStart | None = None,
+            on_state: Callable[[Any], None] | None = None) -> dict:
+    """Train, checkpoint, evaluate; returns the summary (also written to summary.json).
+
+    ``warm_start`` replaces the fresh initial state (not with a resumed plan);
+    ``on_state(ts)`` sees the state after every train_step (it is donated to the next
+    one: copy what you keep)."""
     import jax
+    import jax.numpy as jnp
     import numpy as np
     from tensorboardX import SummaryWriter
     from tqdm import tqdm
@@ -170,7 +191,13 @@ def execute(plan: Plan) -> dict:
     if plan.resume:
         ts = checkpoint.restore(ckpt_dir, ts)
     else:
-        (plan.out / "config.json").write_text(json.dumps(_config_record(plan), indent=2))
+        record = _config_record(plan)
+        if warm_start is not None:
+            ts = jax.tree.map(jnp.array, warm_start.state)  # a device copy the run may donate
+            record["warm_start"] = {"source": warm_start.source, "iteration": int(ts.iteration)}
+            print(f"[domcur-jax] starting at iteration {int(ts.iteration)} from {warm_start.source}")
+            checkpoint.save(ckpt_dir, ts)  # so that --resume works before the first periodic save
+        (plan.out / "config.json").write_text(json.dumps(record, indent=2))
     start = int(ts.iteration)
     writer = SummaryWriter(str(plan.out / "tb"))
     steps_per_iteration = config.num_envs * env.episode_length
@@ -181,6 +208,8 @@ def execute(plan: Plan) -> dict:
     ) as bar:
         for iteration in range(start, plan.iterations):
             ts, raw = train_step(ts)
+            if on_state is not None:
+                on_state(ts)
             metrics = {k: float(v) for k, v in jax.device_get(raw).items()}
             metrics["iteration"] = iteration + 1
             metrics["env_steps"] = (iteration + 1) * steps_per_iteration
