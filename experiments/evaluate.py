@@ -184,6 +184,7 @@ class PolicyRun:
     ts: Any = None  # TrainState, once loaded
     trained_here: bool = False
     run_plan: Any = None  # experiments.run.Plan for policies to train
+    warm_start: str | None = None  # whose model-only warm-up a policy trained here continued
 
 
 @dataclasses.dataclass
@@ -489,14 +490,50 @@ def write_table(path_stem: Path, title: str, column: str, rows: list[tuple[str, 
 # --- execution -----------------------------------------------------------------------------
 
 
+def _shares_warmup(first: PolicyRun, second: PolicyRun) -> bool:
+    """Whether ``second`` can continue from ``first``'s model-only warm-up: both trained
+    here, same seed and length, configs equal but for the method (the warm-up does not
+    depend on it; domcur_jax.train)."""
+    a, b = first.run_plan, second.run_plan
+    return (first.trained_here and second.trained_here and a.seed == b.seed and a.iterations == b.iterations
+            and dataclasses.replace(a.train_config, method=b.method) == b.train_config
+            and a.env_overrides == b.env_overrides)
+
+
 def _train_policies(plan: Plan) -> None:
+    """Train the policies not given with --runs. Curiosity continues from domain
+    curiosity's model-only warm-up when both are trained here (the same state it would
+    reach itself, at the warm-up's cost once: 5-6 min of the spots cpu evaluation)."""
+    import jax
+    import numpy as np
+
     from experiments import run as run_cli
 
+    warmups: dict[str, run_cli.WarmStart] = {}
     for policy in plan.policies.values():
-        if policy.trained_here:
-            print(f"[domcur-jax] evaluate: training the {policy.method} policy into {policy.path}")
-            run_cli.execute(policy.run_plan)
-            load_policy(policy, plan.env_name, plan.env_overrides)
+        if not policy.trained_here:
+            continue
+        print(f"[domcur-jax] evaluate: training the {policy.method} policy into {policy.path}")
+        run_plan = policy.run_plan
+        donor = next((d for d in warmups if _shares_warmup(plan.policies[d], policy)), None)
+        warm_start = warmups.get(donor)
+        if warm_start is not None:
+            policy.warm_start = warm_start.source
+            print(f"[domcur-jax] evaluate: {policy.method} continues from the {donor} run's model-only warm-up")
+        end_of_warmup = min(run_plan.train_config.model_warmup, run_plan.iterations)
+        kept: list = []
+
+        def keep_warmup(ts, end=end_of_warmup, kept=kept):
+            if int(ts.iteration) == end:
+                # A host copy: the next train_step donates ts, and a second device copy of
+                # the model buffer could overflow the device memory it was sized to fill.
+                kept.append(jax.tree.map(lambda x: np.array(x, copy=True), ts))
+
+        run_cli.execute(run_plan, warm_start=warm_start, on_state=None if warm_start else keep_warmup)
+        if kept:
+            warmups[policy.method] = run_cli.WarmStart(
+                kept[0], f"the model-only warm-up of {policy.path} ({policy.method}, iterations 1-{end_of_warmup})")
+        load_policy(policy, plan.env_name, plan.env_overrides)
 
 
 def _trajectory_figure(env_name: str, env: Any, name: str, label: str, data, info, path: Path) -> None:
@@ -682,7 +719,7 @@ def execute(plan: Plan) -> dict:
         "train_fraction": TRAIN_FRACTION, "xi_error_after_samples": xi_after,
         "next_state_error_after_samples": pred_after, "reference": reference,
         "next_state_dims": dims, "bayes_ns": bayes_ns, "collectors": plan.collectors, "labels": labels,
-        "policies": {m: {"run": str(p.path), "trained_here": p.trained_here,
+        "policies": {m: {"run": str(p.path), "trained_here": p.trained_here, "warm_start": p.warm_start,
                          "iteration": int(jax.device_get(p.ts.iteration))} for m, p in plan.policies.items()},
         "notes": plan.notes,
         "table1": {n: dict(zip(("mean", "std"), _spread(v)), values=v) for n, _, v in rows1},

@@ -155,6 +155,13 @@ def test_end_to_end_spots_writes_tables_figures_and_results(evaluated):
     assert results["xi_error_after_samples"] == 50 and results["next_state_error_after_samples"] == 50
     assert results["bayes_ns"] == [10, 20, 50, 100, 200, 500] and results["reference"] == "uniform"
     assert all(p["trained_here"] and p["iteration"] == 1 for p in results["policies"].values())
+    # curiosity continued from domain curiosity's warm-up (here the whole 1-iteration run)
+    assert results["policies"]["domain_curiosity"]["warm_start"] is None
+    assert "spots-domain_curiosity" in results["policies"]["curiosity"]["warm_start"]
+    curiosity_run = out / "runs" / "spots-curiosity"
+    record = json.loads((curiosity_run / "config.json").read_text())
+    assert record["method"] == "curiosity" and record["warm_start"]["iteration"] == 1
+    assert (curiosity_run / "metrics.jsonl").read_text() == ""  # no iteration of its own
     for name in names:
         rec = results["per_collector"][name]
         assert len(rec["xi_error_after"]) == 2 and all(math.isfinite(v) for v in rec["xi_error_after"])
