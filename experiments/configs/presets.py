@@ -64,6 +64,14 @@ def _spots(name: str) -> Preset:
     # min each. The same with white noise: 0 %, 99 %, 0 %, 0 % (one spot never found, the
     # collapse above). The pink noise's excursions keep the policy finding the spot its
     # route would leave out; not every seed, so the result is still seed-dependent.
+    # Since the warm-up updates only the model (520e9fb; before, the zero-clip PPO of the
+    # warm-up still moved the policy's std through the entropy bonus and trained the
+    # value net), the same four seeds give 0.53, 1.00, 1.00, 0.91 (seed 0 enters spot 1
+    # in 53 % of episodes), honeypot 0.04-7 % of steps, 6.5 min each: again three in four.
+    # Continued to 900 iterations (their checkpoints resumed; nothing in train_step depends
+    # on the run's length) the four seeds gave 1.00, 0.89, 1.00, 0.95 (honeypot 0.1-5 %),
+    # curiosity still 99 % in the honeypot: the policies that half-enter a spot at 700 go on
+    # to enter it. So the preset runs 900 iterations (~8 min on 2 cores).
     model = ModelConfig(hidden=(128, 128), latent_size=8, learning_rate=3e-3, context="causal", causal_window=1)
     common = dict(model=model, model_warmup=300, clip_ramp=60, model_epochs=2, model_warmup_epochs=8,
                   policy_input="state_belief")
@@ -71,14 +79,14 @@ def _spots(name: str) -> Preset:
         return Preset(
             "cpu",
             TrainConfig(num_envs=256, ppo=PPOConfig(entropy_coef=0.01, noise_exponent=1.0), **common),
-            iterations=700,
-            description="small CPU run: 256 parallel episodes x 700 iterations (300 model-only)",
+            iterations=900,
+            description="small CPU run: 256 parallel episodes x 900 iterations (300 model-only)",
         )
     return Preset(
         "gpu",
         TrainConfig(num_envs=4096, ppo=PPOConfig(entropy_coef=0.01, minibatches=16, noise_exponent=1.0), **common),
-        iterations=700,
-        description="GPU run: 4096 parallel episodes x 700 iterations (300 model-only; not run on a GPU yet)",
+        iterations=900,
+        description="GPU run: 4096 parallel episodes x 900 iterations (300 model-only; not run on a GPU yet)",
     )
 
 
