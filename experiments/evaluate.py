@@ -46,21 +46,20 @@ Collectors (``--collectors`` picks a subset; the reference is required)
 Defaults and why
 ----------------
 The cpu preset must fit ``--env spots`` in <= 30 min on 2 CPU cores *including* training the two
-policies. Measured on the 2-core dev CPU (JAX 0.10.2), the default command took 31 min 29 s on
-2026-12-16 with code 7b4b525 (policies 957 s for both with the spots preset's 700 iterations of
-2 model passes and pink noise after the warm-up, collection 43 s, Bayes 8 s, identifiers 439 s,
-next-state models 436 s: 1.5 min over, with evaluators 40 % slower than two days before at the
-same settings). It took 24 min 54 s
-on 2026-12-14 with code 333824c (policies 844 s for both with the spots preset's 700
-iterations, collection 18 s, Bayes 5 s, identifiers 309 s, next-state models 314 s for 7
-collectors x 2 seeds); with the model loss before 333824c it took 30 min 1 s (policies 515 +
-610 s; peak memory 2.75 GB), and 20 min 8 s with the spots preset before that. Per collector
+policies. Measured on the 2-core dev CPU (JAX 0.10.2), the default command took 25 min 54 s on
+2026-12-16 with the code that set these defaults (policies 760 s: domain curiosity's 900 iterations, then
+curiosity's 600 after the shared model-only warm-up; collection 27 s, Bayes 8 s, identifiers
+417 s, next-state models 337 s for 7 collectors x 2 seeds). Before curiosity continued from
+domain curiosity's warm-up (and with 700 iterations) it took 31 min 29 s; on 2026-12-14, with
+an older spots preset, 24 min 54 s. The identifier makes 2000 updates because with 1500 the
+held-out best was at the last or next-to-last check for domain curiosity and Uniform (still
+improving). Per collector
 and seed: 4800 episodes (3840 train / 960 held-out) of 500 steps (the Bayes figure needs
 n = 500); collecting is cheap (seconds), and with ~1000 episodes the identifier overfitted (training loss falling while the held-out error rose to the mean-guess
 level), whereas the cost of an update does not grow with the data. The sequence models see only
 the **first 100 transitions** of every episode (the tables need 50; an LSTM update costs ~T):
-identifier 1500 updates (lr 3e-3), next-state model 1000 updates (lr 1e-3; 3e-3 made models
-trained on narrow data extrapolate worse), 64 episodes each (~28 s + ~29 s per collector and
+identifier 2000 updates (lr 3e-3), next-state model 1000 updates (lr 1e-3; 3e-3 made models
+trained on narrow data extrapolate worse), 64 episodes each (~30 s + ~24 s per collector and
 seed), 2 seeds. The gpu preset: 8000 episodes, the first 100 transitions,
 3000 / 2000 updates of 256 episodes, 3 seeds (the LSTMs are sequential in T, so a GPU mostly
 buys the larger batch). fetchslide and findbox on the cpu preset are smoke-scale (64 / 16
@@ -137,7 +136,7 @@ def default_settings(env_name: str, preset: str) -> EvalSettings:
     if env_name == "spots":
         if gpu:
             return EvalSettings(8000, 3, 500, 100, 3000, 2000, 256)
-        return EvalSettings(4800, 2, 500, 100, 1500, 1000, 64)
+        return EvalSettings(4800, 2, 500, 100, 2000, 1000, 64)
     if env_name == "fetchslide":
         # The paper regularises the friction identifier with small Gaussian noise on the state
         # (variance 4e-4); here 0.02 std on the normalised inputs.
