@@ -112,7 +112,7 @@ def _findbox(name: str) -> Preset:
             TrainConfig(num_envs=32, model_warmup=20, clip_ramp=20, model_epochs=4, buffer_episodes=4000,
                         ppo=PPOConfig(minibatches=4), **common),
             iterations=150,
-            description="SMALL CPU run (32 episodes x 150 iterations, ~10 min on 2 cores; far from "
+            description="SMALL CPU run (32 episodes x 150 iterations, ~11 min on 2 cores; far from "
                         "the paper's scale: use a GPU for that)",
             env_overrides=FINDBOX_SEARCH_START,
         )
