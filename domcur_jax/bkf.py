@@ -14,19 +14,18 @@ All inputs and targets are normalised with running statistics held in
 errors summed over state dimensions in that normalised target space; the reward uses
 the same ``prediction_error``.
 
-Prediction: f(s, a, phi) = b(s, a) + C(s, a) mu, one MLP giving b and C. The
-prediction is affine in the belief mean with state-dependent coefficients (as in
-Bayesian last-layer models); this lets the training loss score every (belief, target)
-pair with one small matrix product instead of one network evaluation each.
+Prediction: a head f(s, a, phi) (``domcur_jax.heads``): "affine", b(s, a) + C(s, a) mu,
+whose losses score every (belief, target) pair exactly with a few matrix products, or
+"mlp", one network on (s, a, mu, log P), which can represent effects that are non-linear
+in the latent (a box that matters only where the hand is).
 
-Training (paper Eq. 6): the context and the targets come from two *different* episodes
-of the same xi (DESIGN.md §5 allows this or interleaved halves). Beliefs phi_0..phi_T are
-built from the whole context episode and scored on the other episode's transitions, so
-no transition (and no noise draw) is ever scored with a belief built from it. Interleaved
-halves of one episode were tried first and rejected: the target after a context step
-starts from that step's s', so in the honeypot the belief learned to carry the last noise
-draw, and post-update predictions of noise got *worse* (r_cur < 0) instead of unchanged.
-An L2 term beta * ||mu_t||^2 regularises the belief.
+Training (paper Eq. 6): beliefs are built from *context* transitions and scored on
+*target* transitions that share no transition (and no noise draw) with them:
+``pair_loss`` takes the two from two episodes of the same xi, ``gapped_loss`` from one
+episode interleaved with gaps, ``causal_loss`` scores each target with the beliefs from
+its own past. ``loss`` picks one by ``LossConfig.context``. An L2 term
+beta * ||mu_t||^2 regularises the belief. docs/architecture.md#the-model says why each
+split is leak-free.
 """
 from __future__ import annotations
 
@@ -37,8 +36,38 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from domcur_jax import heads
 from domcur_jax.networks import MLP
 from domcur_jax.normalizer import RunningStats
+
+
+MODEL_CONTEXTS = ("pair", "gapped", "both", "causal")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """The BKF's size, its prediction head, and how Eq. 6 trains it."""
+
+    latent_size: int = 8
+    hidden: tuple[int, ...] = (128, 128)
+    min_noise: float = 1e-3
+    init_noise: float = 1.0  # measurement variance r of the untrained measurement network
+    process_noise: float = 0.0
+    learn_prior: bool = True  # learn the prior belief (mu_0, P_0); False fixes it at (0, 1)
+    prediction: str = "affine"  # prediction head: one of heads.PREDICTION_HEADS
+    learning_rate: float = 1e-3
+    max_grad_norm: float = 1.0
+    batch_pairs: int = 32  # pairs of same-xi episodes per model gradient step
+    num_beliefs: int = 128  # beliefs phi_t scored per pair (subsampled t; all if >= T+1)
+    num_targets: int = 128  # target transitions per belief (subsampled n; all if >= T)
+    belief_l2: float = 1e-3  # beta
+    # Where Eq. 6 takes context and targets from: "pair" (two episodes of one xi),
+    # "gapped" (one episode, interleaved with gaps), "both" (pair + gapped) or "causal"
+    # (one episode, each target scored with the beliefs built before it).
+    context: str = "pair"
+    # With context "causal": score each target only with its causal_window most recent
+    # beliefs (1: the one-step-ahead filtering loss); None: all of them (BKF.causal_loss).
+    causal_window: int | None = None
 
 
 @struct.dataclass
@@ -74,15 +103,27 @@ class BKF:
     init_noise: float = 1.0  # r_t of the untrained network
     process_noise: float = 0.0  # q added to P after each update (0: static latent)
     learn_prior: bool = True  # learn (mu_0, P_0); otherwise fixed at (0, 1)
+    prediction: str = "affine"  # the prediction head: one of heads.PREDICTION_HEADS
+
+    def __post_init__(self) -> None:
+        self.head  # noqa: B018 - an unknown prediction head fails here, not at first use
+
+    @classmethod
+    def from_config(cls, obs_size: int, action_size: int, config: ModelConfig) -> "BKF":
+        return cls(
+            obs_size, action_size, latent_size=config.latent_size, hidden=tuple(config.hidden),
+            min_noise=config.min_noise, init_noise=config.init_noise,
+            process_noise=config.process_noise, learn_prior=config.learn_prior,
+            prediction=config.prediction,
+        )
 
     @property
     def _measure_net(self) -> MLP:
         return MLP(tuple(self.hidden), 2 * self.latent_size)
 
     @property
-    def _predict_net(self) -> MLP:
-        # Outputs b(s, a) (obs_size) and C(s, a) (obs_size x latent_size).
-        return MLP(tuple(self.hidden), self.obs_size * (1 + self.latent_size), output_scale=0.1)
+    def head(self) -> heads.AffineHead | heads.MLPHead:
+        return heads.make_head(self.prediction, self.obs_size, self.latent_size, self.hidden)
 
     # --- parameters -----------------------------------------------------------------
     def init_params(self, key: jax.Array) -> ModelParams:
@@ -91,7 +132,7 @@ class BKF:
         a = jnp.zeros(self.action_size)
         nets = {
             "measure": self._measure_net.init(k_measure, jnp.concatenate([s, a, s])),
-            "predict": self._predict_net.init(k_predict, jnp.concatenate([s, a])),
+            "predict": self.head.init(k_predict, self.obs_size + self.action_size),
             "prior_mean": jnp.zeros(self.latent_size),
             "prior_log_var": jnp.zeros(self.latent_size),
         }
@@ -158,27 +199,24 @@ class BKF:
         m, r = self.measure(params, s, a, s_next)
         return self.kalman_update(belief, m, r)
 
-    def prediction_head(self, params: ModelParams, s: jax.Array, a: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """(b, C) with f_phi(s, a) = b + C mu in normalised Delta-s units: (obs,), (obs, latent)."""
-        out = self._predict_net.apply(params.nets["predict"], self._inputs(params.stats, s, a))
-        b, c = jnp.split(out, [self.obs_size], axis=-1)
-        return b, c.reshape(c.shape[:-1] + (self.obs_size, self.latent_size))
-
     def predict_normalized_delta(
         self, params: ModelParams, belief: Belief, s: jax.Array, a: jax.Array
     ) -> jax.Array:
-        b, c = self.prediction_head(params, s, a)
-        return b + jnp.einsum("...ol,...l->...o", c, belief.mean)
+        predict = self.head.given_input(params.nets["predict"], self._inputs(params.stats, s, a))
+        return predict(belief.mean, jnp.log(belief.var))
 
     def predict(self, params: ModelParams, belief: Belief, s: jax.Array, a: jax.Array) -> jax.Array:
         """f_phi(s, a): predicted next state in the environment's units."""
         return s + params.stats.delta.denormalize(self.predict_normalized_delta(params, belief, s, a))
 
+    def _target(self, params: ModelParams, s: jax.Array, s_next: jax.Array) -> jax.Array:
+        return params.stats.delta.normalize(s_next - s)
+
     def prediction_error(
         self, params: ModelParams, belief: Belief, s: jax.Array, a: jax.Array, s_next: jax.Array
     ) -> jax.Array:
         """eps = ||normalised(s' - s) - f_phi(s, a)||^2, the quantity the reward compares."""
-        target = params.stats.delta.normalize(s_next - s)
+        target = self._target(params, s, s_next)
         return jnp.sum((target - self.predict_normalized_delta(params, belief, s, a)) ** 2, axis=-1)
 
     def observe(
@@ -186,17 +224,13 @@ class BKF:
     ) -> tuple[jax.Array, jax.Array, Belief]:
         """(eps_pre, eps_post, phi_{t+1}) for one transition: Algorithm 1, lines 9-12.
 
-        The prediction head depends on (s, a) only, so it is evaluated once for both the
-        pre- and the post-update prediction.
+        The pre- and post-update errors share the head's work that depends on (s, a) only.
         """
-        target = params.stats.delta.normalize(s_next - s)
-        b, c = self.prediction_head(params, s, a)
+        error = self.head.error_given_input(
+            params.nets["predict"], self._inputs(params.stats, s, a), self._target(params, s, s_next)
+        )
         new_belief = self.update(params, belief, s, a, s_next)
-
-        def error(mean: jax.Array) -> jax.Array:
-            return jnp.sum((target - b - jnp.einsum("...ol,...l->...o", c, mean)) ** 2, axis=-1)
-
-        return error(belief.mean), error(new_belief.mean), new_belief
+        return error(belief.mean, jnp.log(belief.var)), error(new_belief.mean, jnp.log(new_belief.var)), new_belief
 
     # --- training -----------------------------------------------------------------
     def filter_sequence(
@@ -213,35 +247,16 @@ class BKF:
         _, beliefs = jax.lax.scan(step, prior, (m, r))
         return jax.tree.map(lambda p, b: jnp.concatenate([p[None], b]), prior, beliefs)
 
-    def _quadratic_terms(
-        self, params: ModelParams, s: jax.Array, a: jax.Array, s_next: jax.Array
-    ) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """Target n's squared error as a quadratic in the belief mean mu.
-
-        f is affine in mu, so with e_n = target_n - b_n:
-        ||e_n - C_n mu||^2 = e_n.e_n - 2 mu.(C_n^T e_n) + mu^T (C_n^T C_n) mu.
-        Returns (e.e (N,), C^T e (N, L), C^T C (N, L, L)). Scoring many beliefs then takes
-        matrix products instead of a (beliefs, targets, obs) tensor of predictions, whose
-        element-wise passes were the most expensive part of the model's training on CPU.
-        """
-        b, c = self.prediction_head(params, s, a)
-        residual = params.stats.delta.normalize(s_next - s) - b  # (N, obs)
-        return (
-            jnp.sum(residual**2, axis=-1),
-            jnp.einsum("nol,no->nl", c, residual),
-            jnp.einsum("nol,nom->nlm", c, c),
-        )
-
     def _score(
-        self, params: ModelParams, means: jax.Array, s: jax.Array, a: jax.Array, s_next: jax.Array,
-        belief_l2: float,
+        self, params: ModelParams, beliefs: Belief, s: jax.Array, a: jax.Array, s_next: jax.Array,
+        belief_l2: float, key: jax.Array,
     ) -> tuple[jax.Array, jax.Array]:
-        """Eq. 6 terms for every pair of beliefs ``means (K, latent)`` and targets ``(N, ...)``."""
-        ee, ce, cc = self._quadratic_terms(params, s, a, s_next)
-        latent = means.shape[-1]
-        outer = (means[:, :, None] * means[:, None, :]).reshape(-1, latent * latent)  # (K, L*L)
-        errors = ee[None] - 2.0 * means @ ce.T + outer @ cc.reshape(-1, latent * latent).T  # (K, N)
-        return jnp.mean(errors), self._belief_penalty(means, belief_l2)
+        """Eq. 6 terms over every pair of ``beliefs`` (K, latent) and targets (N, ...)."""
+        error = self.head.mean_pair_error(
+            params.nets["predict"], self._inputs(params.stats, s, a), self._target(params, s, s_next),
+            beliefs.mean, jnp.log(beliefs.var), key, s.shape[0],
+        )
+        return error, self._belief_penalty(beliefs.mean, belief_l2)
 
     @staticmethod
     def _belief_penalty(means: jax.Array, belief_l2: float) -> jax.Array:
@@ -271,10 +286,12 @@ class BKF:
         num_targets = min(num_targets, target_actions.shape[0])
         k_belief, k_target = jax.random.split(key)
         beliefs = self.filter_sequence(params, context_obs[:-1], context_actions, context_obs[1:])
-        means = beliefs.mean[jax.random.permutation(k_belief, steps + 1)[:num_beliefs]]
+        chosen_beliefs = jax.random.permutation(k_belief, steps + 1)[:num_beliefs]
         chosen = jax.random.permutation(k_target, target_actions.shape[0])[:num_targets]
         ts, ta, tn = target_obs[:-1][chosen], target_actions[chosen], target_obs[1:][chosen]
-        return self._score(params, means, ts, ta, tn, belief_l2)
+        return self._score(
+            params, _take(beliefs, chosen_beliefs), ts, ta, tn, belief_l2, jax.random.fold_in(key, 2)
+        )
 
     def gapped_loss(
         self, params: ModelParams, obs: jax.Array, actions: jax.Array, key: jax.Array, belief_l2: float
@@ -294,7 +311,9 @@ class BKF:
         target = (context + 2) % steps
         s, s_next = obs[:-1], obs[1:]
         beliefs = self.filter_sequence(params, s[context], actions[context], s_next[context])
-        return self._score(params, beliefs.mean, s[target], actions[target], s_next[target], belief_l2)
+        return self._score(
+            params, beliefs, s[target], actions[target], s_next[target], belief_l2, jax.random.fold_in(key, 1)
+        )
 
     def causal_loss(
         self, params: ModelParams, obs: jax.Array, actions: jax.Array, key: jax.Array,
@@ -317,15 +336,9 @@ class BKF:
         a window every such belief is scored (``num_beliefs`` is not used) and the L2
         term covers all beliefs of the episode.
 
-        Why a window: with all past beliefs, a target inside a spot that a random walk
-        entered at step e is scored mostly with beliefs from before e, which know nothing
-        of that spot. Those pairs are irreducible error, and their gradient is noise for
-        the measurement and prediction weights that should learn the spot; the
-        informative pairs (t > e) were ~10 % of an in-spot target's weight. Model-only
-        training on the spots preset's random walks (300 iterations,
-        benchmarks/spots_model_probe.py) brought a first spot entry's r_cur to 7-12 % of
-        its pre-update error with all beliefs and to 59-77 % with W = 1
-        (benchmarks/RESULTS.md).
+        A window of 1 learned information that a random walk shows only a few times per
+        episode (a spot entered once) several times faster than all past beliefs
+        (benchmarks/RESULTS.md#causal-window).
         """
         steps = actions.shape[0]
         num_beliefs = min(num_beliefs, steps + 1)
@@ -333,33 +346,71 @@ class BKF:
         k_belief, k_target = jax.random.split(key)
         beliefs = self.filter_sequence(params, obs[:-1], actions, obs[1:])
         n = jax.random.permutation(k_target, steps)[:num_targets]
-        s, a, s_next = obs[:-1][n], actions[n], obs[1:][n]
+        x = self._inputs(params.stats, obs[:-1][n], actions[n])
+        target = self._target(params, obs[:-1][n], obs[1:][n])
+        predict_params = params.nets["predict"]
         if window is not None:
-            # phi_{n-W+1..n} of each target (those with t >= 0): (N, W, latent). Scoring
-            # them directly costs N*W predictions, less than the prefix sums below.
+            # phi_{n-W+1..n} of each target (those with t >= 0): (N, W, latent), each scored.
             t = n[:, None] - jnp.arange(window)
             exists = t >= 0
-            means = beliefs.mean[jnp.maximum(t, 0)]
-            b, c = self.prediction_head(params, s, a)
-            residual = params.stats.delta.normalize(s_next - s) - b
-            errors = jnp.sum((residual[:, None] - jnp.einsum("nol,nwl->nwo", c, means)) ** 2, axis=-1)
+            past = _take(beliefs, jnp.maximum(t, 0))
+            errors = self.head.window_errors(predict_params, x, target, past.mean, jnp.log(past.var))
             pred = jnp.sum(errors * exists) / jnp.maximum(jnp.sum(exists), 1)
             return pred, self._belief_penalty(beliefs.mean, belief_l2)
         t = jnp.sort(jax.random.permutation(k_belief, steps + 1)[:num_beliefs])
-        means = beliefs.mean[t]
-        ee, ce, cc = self._quadratic_terms(params, s, a, s_next)
-        # Target n is scored with the beliefs t <= n: with t sorted those are a prefix, so
-        # the sums of their errors come from prefix sums of mu and mu mu^T (exact, and
-        # O(K + N) instead of a (K, N) mask).
+        sampled = _take(beliefs, t)
+        # With t sorted, target n's past beliefs (t <= n) are a prefix of the sample.
         count = jnp.searchsorted(t, n, side="right")  # (N,) beliefs with t <= n
-
-        def sum_over_past_beliefs(x: jax.Array) -> jax.Array:  # (K, ...) -> (N, ...)
-            return jnp.concatenate([jnp.zeros_like(x[:1]), jnp.cumsum(x, axis=0)])[count]
-
-        total = (
-            jnp.sum(count * ee)
-            - 2.0 * jnp.sum(sum_over_past_beliefs(means) * ce)
-            + jnp.sum(sum_over_past_beliefs(means[:, :, None] * means[:, None, :]) * cc)
+        pred = self.head.mean_past_error(
+            predict_params, x, target, sampled.mean, jnp.log(sampled.var), count, jax.random.fold_in(key, 2)
         )
-        pred = total / jnp.maximum(jnp.sum(count), 1)
-        return pred, self._belief_penalty(means, belief_l2)
+        return pred, self._belief_penalty(sampled.mean, belief_l2)
+
+
+def _take(beliefs: Belief, index: jax.Array) -> Belief:
+    """The beliefs at ``index`` (any shape) along the sequence axis."""
+    return jax.tree.map(lambda x: x[index], beliefs)
+
+
+def batch_loss(
+    model: BKF, config: ModelConfig, params: ModelParams, obs: jax.Array, actions: jax.Array,
+    weights: jax.Array, key: jax.Array,
+) -> tuple[jax.Array, jax.Array]:
+    """Eq. 6 over a batch of same-xi episode pairs: (total, prediction term), both
+    weighted means over the pairs.
+
+    ``obs (P, 2, T+1, obs)``, ``actions (P, 2, T, act)``, ``weights (P,)`` (0 drops a
+    pair). ``config.context`` says where context and targets come from; in a pair, which
+    episode is the context is random.
+    """
+    k_order, k_loss = jax.random.split(key)
+    swap = jax.random.bernoulli(k_order, shape=(obs.shape[0],))
+    keys = jax.random.split(k_loss, obs.shape[0])
+
+    def member(x: jax.Array, index: int) -> jax.Array:  # episode `index` of each pair, after the swap
+        flip = swap.reshape((-1,) + (1,) * (x.ndim - 2))
+        return jnp.where(flip, x[:, 1 - index], x[:, index])
+
+    def within_episodes(episode_loss) -> tuple[jax.Array, jax.Array]:
+        """Mean over both episodes of each pair of a one-episode loss: (P,), (P,)."""
+        e_pred, e_l2 = jax.vmap(jax.vmap(episode_loss, in_axes=(0, 0, None)))(obs, actions, keys)
+        return jnp.mean(e_pred, axis=1), jnp.mean(e_l2, axis=1)
+
+    c = config
+    pred = l2 = 0.0
+    if c.context in ("pair", "both"):
+        p_pred, p_l2 = jax.vmap(
+            lambda co, ca, to, ta, k: model.pair_loss(
+                params, co, ca, to, ta, k, c.num_beliefs, c.num_targets, c.belief_l2
+            )
+        )(member(obs, 0), member(actions, 0), member(obs, 1), member(actions, 1), keys)
+        pred, l2 = pred + p_pred, l2 + p_l2
+    if c.context in ("gapped", "both"):
+        g_pred, g_l2 = within_episodes(lambda o, a, k: model.gapped_loss(params, o, a, k, c.belief_l2))
+        pred, l2 = pred + g_pred, l2 + g_l2
+    if c.context == "causal":
+        c_pred, c_l2 = within_episodes(lambda o, a, k: model.causal_loss(
+            params, o, a, k, c.num_beliefs, c.num_targets, c.belief_l2, c.causal_window))
+        pred, l2 = pred + c_pred, l2 + c_l2
+    total = jnp.sum(weights * (pred + l2)) / jnp.maximum(jnp.sum(weights), 1.0)
+    return total, jnp.sum(weights * pred) / jnp.maximum(jnp.sum(weights), 1.0)

@@ -50,38 +50,14 @@ import optax
 from flax import struct
 
 from domcur_jax import batching, bkf, ppo, rewards
+from domcur_jax.bkf import MODEL_CONTEXTS, ModelConfig
+from domcur_jax.heads import PREDICTION_HEADS
 from domcur_jax.buffer import EpisodeBuffer, device_memory_bytes, episode_bytes, fit_capacity
 from domcur_jax.noise import coloured_normal
 from domcur_jax.normalizer import RunningStats
 
 METHODS = ("domain_curiosity", "curiosity", "random", "task")
 POLICY_INPUTS = ("state", "state_belief")
-MODEL_CONTEXTS = ("pair", "gapped", "both", "causal")
-
-
-@dataclasses.dataclass(frozen=True)
-class ModelConfig:
-    latent_size: int = 8
-    hidden: tuple[int, ...] = (128, 128)
-    min_noise: float = 1e-3
-    init_noise: float = 1.0  # measurement variance r of the untrained measurement network
-    process_noise: float = 0.0
-    learn_prior: bool = True  # learn the prior belief (mu_0, P_0); False fixes it at (0, 1)
-    learning_rate: float = 1e-3
-    max_grad_norm: float = 1.0
-    batch_pairs: int = 32  # pairs of same-xi episodes per model gradient step
-    num_beliefs: int = 128  # beliefs phi_t scored per pair (subsampled t; all if >= T+1)
-    num_targets: int = 128  # target transitions per belief (subsampled n; all if >= T)
-    belief_l2: float = 1e-3  # beta
-    # Where Eq. 6 takes context and targets from: "pair" (two episodes of one xi),
-    # "gapped" (one episode, interleaved with gaps), "both" (pair + gapped) or "causal"
-    # (one episode, each target scored with the beliefs built before it; bkf.causal_loss).
-    context: str = "pair"
-    # With context "causal": score each target only with the causal_window most recent
-    # beliefs built before it (1: the one-step-ahead filtering loss); None: all of them.
-    # At 1 the spots model learned from random walks several times faster
-    # (bkf.causal_loss says why and by how much).
-    causal_window: int | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,6 +96,10 @@ class TrainConfig:
         if self.model.context not in MODEL_CONTEXTS:
             raise ValueError(
                 f"unknown model.context {self.model.context!r}; allowed: {', '.join(MODEL_CONTEXTS)}"
+            )
+        if self.model.prediction not in PREDICTION_HEADS:
+            raise ValueError(
+                f"unknown model.prediction {self.model.prediction!r}; allowed: {', '.join(PREDICTION_HEADS)}"
             )
         if self.policy_input not in POLICY_INPUTS:
             raise ValueError(
@@ -229,17 +209,7 @@ class Rollout:
 
 
 def make_model(env: Any, config: TrainConfig) -> bkf.BKF:
-    m = config.model
-    return bkf.BKF(
-        env.obs_size,
-        env.action_size,
-        latent_size=m.latent_size,
-        hidden=tuple(m.hidden),
-        min_noise=m.min_noise,
-        init_noise=m.init_noise,
-        process_noise=m.process_noise,
-        learn_prior=m.learn_prior,
-    )
+    return bkf.BKF.from_config(env.obs_size, env.action_size, config.model)
 
 
 def policy_input_size(env: Any, config: TrainConfig) -> int:
@@ -464,39 +434,8 @@ def make_train(
 
     # --- Algorithm 1, line 17: model update ------------------------------------------
     def model_loss(nets, stats, obs, actions, weights, key):
-        """Eq. 6 on pairs (obs (P, 2, T+1, o)); which episode is context is random."""
-        params = bkf.ModelParams(nets=nets, stats=stats)
-        k_order, k_loss = jax.random.split(key)
-        swap = jax.random.bernoulli(k_order, shape=(obs.shape[0],))
-
-        def member(x: jax.Array, index: int) -> jax.Array:  # episode `index` of each pair, after the swap
-            flip = swap.reshape((-1,) + (1,) * (x.ndim - 2))
-            return jnp.where(flip, x[:, 1 - index], x[:, index])
-
-        def within_episodes(episode_loss) -> tuple[jax.Array, jax.Array]:
-            """Mean over both episodes of each pair of a one-episode loss: (P,), (P,)."""
-            e_pred, e_l2 = jax.vmap(jax.vmap(episode_loss, in_axes=(0, 0, None)))(obs, actions, keys)
-            return jnp.mean(e_pred, axis=1), jnp.mean(e_l2, axis=1)
-
-        m = config.model
-        keys = jax.random.split(k_loss, obs.shape[0])
-        pred = l2 = 0.0
-        if m.context in ("pair", "both"):
-            p_pred, p_l2 = jax.vmap(
-                lambda co, ca, to, ta, k: model.pair_loss(
-                    params, co, ca, to, ta, k, m.num_beliefs, m.num_targets, m.belief_l2
-                )
-            )(member(obs, 0), member(actions, 0), member(obs, 1), member(actions, 1), keys)
-            pred, l2 = pred + p_pred, l2 + p_l2
-        if m.context in ("gapped", "both"):
-            g_pred, g_l2 = within_episodes(lambda o, a, k: model.gapped_loss(params, o, a, k, m.belief_l2))
-            pred, l2 = pred + g_pred, l2 + g_l2
-        if m.context == "causal":
-            c_pred, c_l2 = within_episodes(lambda o, a, k: model.causal_loss(
-                params, o, a, k, m.num_beliefs, m.num_targets, m.belief_l2, m.causal_window))
-            pred, l2 = pred + c_pred, l2 + c_l2
-        total = jnp.sum(weights * (pred + l2)) / jnp.maximum(jnp.sum(weights), 1.0)
-        return total, jnp.sum(weights * pred) / jnp.maximum(jnp.sum(weights), 1.0)
+        return bkf.batch_loss(model, config.model, bkf.ModelParams(nets=nets, stats=stats),
+                              obs, actions, weights, key)
 
     model_grad = jax.value_and_grad(model_loss, has_aux=True)
 

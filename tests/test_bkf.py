@@ -98,9 +98,9 @@ class _IndexSpyBKF(bkf.BKF):
         type(self).context.append(np.asarray(s[..., 0]).reshape(-1))
         return super().measure(params, s, a, s_next)
 
-    def prediction_head(self, params, s, a):
+    def _target(self, params, s, s_next):
         type(self).targets.append(np.asarray(s[..., 0]).reshape(-1))
-        return super().prediction_head(params, s, a)
+        return super()._target(params, s, s_next)
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -146,7 +146,7 @@ def test_causal_loss_scores_each_target_only_with_beliefs_from_its_past(params, 
     moved = obs.at[-1].add(5.0)
     grad = jax.grad(lambda o: model.causal_loss(params, o, actions, jax.random.PRNGKey(5), 64, 64, 0.0, window)[0])
     g_direct = grad(moved)[-1]
-    b, c = model.prediction_head(params, moved[-2], actions[-1])
+    b, c = model.head.coefficients(params.nets["predict"], model._inputs(params.stats, moved[-2], actions[-1]))
     residuals = jnp.stack([
         params.stats.delta.normalize(moved[-1] - moved[-2]) - b - c @ beliefs.mean[t]
         for t in _past_beliefs(steps - 1, window)
