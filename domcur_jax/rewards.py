@@ -2,11 +2,17 @@
 
 eps_pre / eps_post are the model's squared prediction errors of the same transition
 before and after the belief update that observed it (``BKF.prediction_error``).
-The costs are penalties >= 0 and enter with a minus sign.
+The costs are penalties >= 0 and enter with a minus sign. ``METHODS`` names what each
+training method is (``Method``): its reward signal and whether it learns a policy.
 """
 from __future__ import annotations
 
+import dataclasses
+from typing import Callable
+
 import jax
+import jax.numpy as jnp
+from flax import struct
 
 
 def cost_penalty(
@@ -42,3 +48,66 @@ def curiosity(
 ) -> jax.Array:
     """The 'standard curious' baseline: r = r_control + lam * eps_pre."""
     return cost_penalty(control_cost, contact_cost, control_coef, contact_coef) + lam * eps_pre
+
+
+@struct.dataclass
+class RewardTerms:
+    """A method's per-step reward split into its signal and its two cost terms (T, B)."""
+
+    signal: jax.Array  # lam * r_cur (domain curiosity), lam * eps_pre (curiosity), task reward
+    control: jax.Array  # -c * control_cost
+    contact: jax.Array  # -c_f * contact_cost
+
+    @property
+    def total(self) -> jax.Array:
+        return (self.control + self.contact) + self.signal
+
+    def cost_shares(self, weights: jax.Array) -> dict[str, jax.Array]:
+        """The control and contact terms' shares of sum |term| over the weighted steps."""
+        magnitude = lambda x: jnp.sum(jnp.abs(x) * weights)  # noqa: E731
+        control, contact = magnitude(self.control), magnitude(self.contact)
+        whole = jnp.maximum(control + contact + magnitude(self.signal), 1e-30)
+        return {"control_cost_share": control / whole, "contact_cost_share": contact / whole}
+
+
+def domain_curiosity_signal(eps_pre: jax.Array, eps_post: jax.Array, task_reward: jax.Array, lam: float):
+    return lam * (eps_pre - eps_post)
+
+
+def curiosity_signal(eps_pre: jax.Array, eps_post: jax.Array, task_reward: jax.Array, lam: float):
+    return lam * eps_pre
+
+
+def task_signal(eps_pre: jax.Array, eps_post: jax.Array, task_reward: jax.Array, lam: float):
+    return task_reward
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """What a training method is: its reward signal, and whether a policy acts and learns."""
+
+    name: str
+    signal: Callable[[jax.Array, jax.Array, jax.Array, float], jax.Array]
+    learns_policy: bool = True  # False: the non-learned random collector (the model still trains)
+
+    def reward_terms(self, eps_pre, eps_post, task_reward, control_cost, contact_cost, lam,
+                     control_coef, contact_coef) -> RewardTerms:
+        return RewardTerms(
+            signal=self.signal(eps_pre, eps_post, task_reward, lam),
+            control=-control_coef * control_cost,
+            contact=-contact_coef * contact_cost,
+        )
+
+
+METHODS: dict[str, Method] = {
+    "domain_curiosity": Method("domain_curiosity", domain_curiosity_signal),
+    "curiosity": Method("curiosity", curiosity_signal),
+    "random": Method("random", domain_curiosity_signal, learns_policy=False),
+    "task": Method("task", task_signal),  # PPO on the env's own reward (e.g. FetchSlide's task policy)
+}
+
+
+def method(name: str) -> Method:
+    if name not in METHODS:
+        raise ValueError(f"unknown method {name!r}; allowed: {', '.join(METHODS)}")
+    return METHODS[name]

@@ -56,7 +56,7 @@ from domcur_jax.buffer import EpisodeBuffer, device_memory_bytes, episode_bytes,
 from domcur_jax.noise import coloured_normal
 from domcur_jax.normalizer import RunningStats
 
-METHODS = ("domain_curiosity", "curiosity", "random", "task")
+METHODS = tuple(rewards.METHODS)
 POLICY_INPUTS = ("state", "state_belief")
 
 
@@ -91,8 +91,7 @@ class TrainConfig:
     reward_normalization: bool = True
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ValueError(f"unknown method {self.method!r}; allowed: {', '.join(METHODS)}")
+        rewards.method(self.method)  # an unknown method raises ValueError
         if self.model.context not in MODEL_CONTEXTS:
             raise ValueError(
                 f"unknown model.context {self.model.context!r}; allowed: {', '.join(MODEL_CONTEXTS)}"
@@ -240,6 +239,7 @@ def make_collect(
     collector's actions instead of the policy's (``TrainConfig.model_random_fraction``).
     """
     num_envs = config.num_envs if num_envs is None else num_envs
+    method = rewards.method(config.method)
     model = make_model(env, config)
     mode = batching.resolve(config.env_batching, env)
     env_reset = batching.batched(env.reset, mode, config.env_batching_chunk)
@@ -276,7 +276,7 @@ def make_collect(
             state, belief = carry
             step_key, step_noise = xs
             x = policy_inputs(ts, state.obs, belief)
-            if config.method == "random":
+            if not method.learns_policy:
                 u = random_actions(step_key)
                 log_prob = jnp.zeros(num_envs)
             elif random_envs is None:
@@ -303,7 +303,7 @@ def make_collect(
 
         step_keys = jax.random.split(k_act, env.episode_length)
         noise = None  # white: each step draws its own
-        if config.ppo.noise_exponent > 0 and config.method != "random":
+        if config.ppo.noise_exponent > 0 and method.learns_policy:
             # One coloured sequence per episode and action dimension, drawn up front, from
             # the end of the model warm-up on. The warm-up's episodes only feed the model
             # (the clip is 0) and keep white noise: on spots the white random walks taught
@@ -336,6 +336,7 @@ def make_train(
     Under an outer ``jax.jit``/``jax.vmap`` the donation is the outer function's choice.
     """
     model = make_model(env, config)
+    method = rewards.method(config.method)
     capacity = buffer_episodes if buffer_episodes is not None else buffer_capacity(env, config)[0]
     pair_capacity = capacity // 2
     transitions = config.num_envs * env.episode_length
@@ -369,19 +370,11 @@ def make_train(
             nonfinite_episodes=jnp.zeros((), jnp.int32),
         )
 
-    def intrinsic_rewards(r: Rollout) -> jax.Array:  # line 13
-        common = dict(
-            control_cost=r.control_cost, lam=config.curiosity_lambda,
-            contact_cost=r.contact_cost, control_coef=config.control_cost_coef,
-            contact_coef=config.contact_cost_coef,
+    def reward_terms(r: Rollout) -> rewards.RewardTerms:  # line 13
+        return method.reward_terms(
+            r.eps_pre, r.eps_post, r.task_reward, r.control_cost, r.contact_cost,
+            config.curiosity_lambda, config.control_cost_coef, config.contact_cost_coef,
         )
-        if config.method == "curiosity":
-            return rewards.curiosity(r.eps_pre, **common)
-        if config.method == "task":  # the task-policy baseline: PPO on the env's own reward
-            return r.task_reward + rewards.cost_penalty(
-                r.control_cost, r.contact_cost, config.control_cost_coef, config.contact_cost_coef
-            )
-        return rewards.domain_curiosity(r.eps_pre, r.eps_post, **common)
 
     def finite_episodes(r: Rollout) -> jax.Array:  # (B,) bool
         def all_finite(x: jax.Array) -> jax.Array:
@@ -477,7 +470,7 @@ def make_train(
 
     # Both episodes of the first model_random_pairs pairs (see TrainConfig); none by default.
     half = config.num_envs // 2
-    pair_is_random = np.arange(half) < (config.model_random_pairs if config.method != "random" else 0)
+    pair_is_random = np.arange(half) < (config.model_random_pairs if method.learns_policy else 0)
     random_envs = jnp.asarray(np.tile(pair_is_random, 2)) if pair_is_random.any() else None
 
     def train_step(ts: TrainState) -> tuple[TrainState, dict]:
@@ -489,9 +482,10 @@ def make_train(
         rollout = scrub(rollout, valid)
         # The policy learns from, and reports on, its own finite episodes only.
         policy_valid = valid if random_envs is None else valid & ~random_envs
-        reward = jnp.where(valid[None], intrinsic_rewards(rollout), 0.0)
+        terms = reward_terms(rollout)
+        reward = jnp.where(valid[None], terms.total, 0.0)
         metrics: dict[str, jax.Array] = {}
-        if config.method != "random":
+        if method.learns_policy:
             # During the model-only warm-up nothing of the policy learns: not the value
             # network, nor the return statistics. So the warm-up is the same for every
             # method (its rewards go unused) and one warm-up can start several methods
@@ -528,6 +522,7 @@ def make_train(
             control_cost=per_episode(rollout.control_cost),
             contact_cost=per_episode(rollout.contact_cost),
             nonfinite_episodes=num_masked,
+            **terms.cost_shares(jnp.broadcast_to(policy_valid[None], reward.shape)),
         )
         ts = ts.replace(
             rng=rng,

@@ -51,7 +51,7 @@ def outputs(config: TrainConfig) -> dict:
 def test_train_step_reproduces_the_saved_reference(name):
     expected = json.loads(REFERENCE.read_text())[name]
     got = outputs(configs()[name])
-    assert got["metrics"][0].keys() == expected["metrics"][0].keys()
+    assert set(expected["metrics"][0]) <= set(got["metrics"][0])  # new metrics may be added
     for got_it, expected_it in zip(got["metrics"], expected["metrics"]):
         for key, value in expected_it.items():
             assert got_it[key] == pytest.approx(value, rel=1e-4, abs=1e-6), key
