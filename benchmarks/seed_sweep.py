@@ -8,12 +8,12 @@ VARIANTS.json is a list of ``[name, overrides]``: ``overrides`` replaces TrainCo
 fields of the preset, with nested ``"model"`` / ``"ppo"`` dicts for ModelConfig /
 PPOConfig fields and ``"iterations"`` for the run length, e.g.
 ``[["base", {}], ["more model passes", {"model_epochs": 16}]]``. Every seed of a
-variant trains in one vmapped train_step (cheap on a GPU, where one seed leaves the card
-mostly idle; seed s starts from the same key as ``experiments.run --seed s``, though
-batched float arithmetic can make its run differ), then 100 fresh episodes per seed are
-summarised as ``experiments.run`` does. A variant starts only while ``--time-budget``
-seconds have not passed; each finished variant is appended to ``--json`` as one line, so
-a cut run keeps what it did.
+variant trains in one vmapped train_step, as ``experiments.run --seeds`` does (cheap on a
+GPU, where one seed leaves the card mostly idle; seed s starts from the same key as
+``experiments.run --seed s``, though batched float arithmetic can make its run differ),
+then 100 fresh episodes per seed are summarised as ``experiments.run`` does. A variant
+starts only while ``--time-budget`` seconds have not passed; each finished variant is
+appended to ``--json`` as one line, so a cut run keeps what it did.
 """
 from __future__ import annotations
 
@@ -22,12 +22,12 @@ import json
 import time
 
 import jax
-import jax.numpy as jnp
 
 import envs
 from domcur_jax import compilation_cache
 from domcur_jax.train import make_collect, make_train
 from experiments.configs import presets
+from experiments.run import batched, seed_keys, seed_slice
 from experiments.summaries import SUMMARIES
 
 
@@ -59,10 +59,9 @@ def main(argv: list[str] | None = None) -> None:
         if time.time() - started > args.time_budget:
             print(f"{name}: skipped (time budget spent)", flush=True)
             continue
-        init_fn, train_step = make_train(env, config)
-        step = jax.jit(jax.vmap(train_step), donate_argnums=0)  # as make_train: no state copy
-        seed_keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(args.seeds))  # as `experiments.run --seed s`
-        ts = jax.jit(jax.vmap(init_fn))(seed_keys)
+        init, step = batched(*make_train(env, config))  # as `experiments.run --seeds`
+        keys = seed_keys(range(args.seeds))  # seed s: the key of `experiments.run --seed s`
+        ts = init(keys)
         t0 = time.time()
         progress = []
         for it in range(iterations):
@@ -76,10 +75,8 @@ def main(argv: list[str] | None = None) -> None:
                 print(name, progress[-1], flush=True)
         train_seconds = time.time() - t0
         collect = jax.jit(jax.vmap(make_collect(env, config, args.eval_episodes)))
-        rollouts = collect(ts, jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(seed_keys))
-        summaries = [
-            SUMMARIES[args.env](env, jax.tree.map(lambda x, s=s: x[s], rollouts)) for s in range(args.seeds)
-        ]
+        rollouts = collect(ts, jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(keys))
+        summaries = [SUMMARIES[args.env](env, seed_slice(rollouts, s)) for s in range(args.seeds)]
         for s, summary in enumerate(summaries):
             print(name, f"seed {s}:", json.dumps(summary), flush=True)
         if args.json:

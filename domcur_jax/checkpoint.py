@@ -4,6 +4,12 @@
 reads the latest one into the structure of ``like`` (e.g. ``init_fn(key)``), so a
 resumed run continues exactly where it stopped. A checkpoint that is missing, unreadable
 or has another structure raises ``CheckpointError`` with one clear line.
+
+``save_policy`` writes a lean export: the TrainState with its model replay buffer cut to
+one empty slot (policy, model, normalisers and optimisers stay), enough to collect with
+the policy (``experiments.evaluate``) at a small fraction of a full checkpoint's size,
+but not to continue training as the run would have. ``trained_state_dir`` picks a run
+directory's full checkpoints, or else its policy export.
 """
 from __future__ import annotations
 
@@ -33,6 +39,29 @@ def save(directory: str | Path, ts: Any) -> int:
         manager.save(step, args=ocp.args.StandardSave(ts), force=True)
         manager.wait_until_finished()
     return step
+
+
+def lean(ts: Any) -> Any:
+    """``ts`` with its model buffer cut to one empty pair slot (same tree, tiny arrays)."""
+    buffer = ts.buffer
+    return ts.replace(buffer=buffer.replace(
+        obs=buffer.obs[:1] * 0, actions=buffer.actions[:1] * 0, valid=buffer.valid[:1] & False,
+        cursor=buffer.cursor * 0,
+    ))
+
+
+def save_policy(directory: str | Path, ts: Any) -> int:
+    """Save ``lean(ts)`` under its iteration number; returns that number."""
+    return save(directory, lean(ts))
+
+
+def trained_state_dir(run_dir: str | Path) -> Path | None:
+    """Where a run directory's trained state is: checkpoints/ (full) if it holds one,
+    else policy/ (the lean export), else None."""
+    for name in ("checkpoints", "policy"):
+        if latest_step(Path(run_dir) / name) is not None:
+            return Path(run_dir) / name
+    return None
 
 
 def latest_step(directory: str | Path) -> int | None:

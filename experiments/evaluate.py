@@ -266,8 +266,8 @@ def read_run(path: Path, env_name: str, env_overrides: dict, allowed_methods: tu
         config = train_config_from_record(saved["train"])
     except (KeyError, TypeError, ValueError) as error:
         raise UsageError(f"--runs {path}: config.json's train section does not fit this version ({error})") from None
-    if checkpoint.latest_step(path / "checkpoints") is None:
-        raise UsageError(f"--runs {path}: no checkpoint in {path / 'checkpoints'}")
+    if checkpoint.trained_state_dir(path) is None:
+        raise UsageError(f"--runs {path}: no checkpoint in {path / 'checkpoints'} (nor a policy export in {path / 'policy'})")
     return PolicyRun(method=method, path=path, config=config)
 
 
@@ -280,7 +280,7 @@ def load_policy(run: PolicyRun, env_name: str, env_overrides: dict) -> PolicyRun
     from domcur_jax.train import buffer_capacity, make_train
 
     env = envs.make(env_name, **env_overrides)
-    ckpt_dir = run.path / "checkpoints"
+    ckpt_dir = checkpoint.trained_state_dir(run.path)  # full checkpoints, or else the lean policy export
     step = checkpoint.latest_step(ckpt_dir)
     capacity = _saved_buffer_episodes(ckpt_dir, step) or buffer_capacity(env, run.config)[0]
     init_fn, _ = make_train(env, run.config, buffer_episodes=capacity)

@@ -40,6 +40,11 @@ def call(argv, capsys):
         ([], "--env is required"),
         (["--env", "findbox", "--eval-episodes", "0"], "--eval-episodes must be a positive integer, got 0"),
         (["--resume", "nowhere"], "not a run directory"),
+        (["--env", "spots", "--seed", "1", "--seeds", "0", "1"], "--seed and --seeds exclude each other"),
+        (["--env", "spots", "--seeds", "0", "0"], "--seeds repeats a seed: 0 0"),
+        (["--env", "spots", "--seeds", "0", "-1"], "seeds must be >= 0, got -1"),
+        (["--env", "spots", "--seeds"], "expected at least one argument"),
+        (["--env", "spots", "--checkpoint-every", "-1"], "--checkpoint-every must be >= 0, got -1"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(argv, expected, capsys, in_tmp):
@@ -67,7 +72,7 @@ def test_help_explains_every_option(capsys):
         assert option in text
 
 
-def _final_state(directory):
+def _final_state(directory, subdir="checkpoints"):
     from domcur_jax import checkpoint
     from experiments.configs import presets
     import envs
@@ -77,7 +82,8 @@ def _final_state(directory):
     saved = json.loads((directory / "config.json").read_text())
     config = dataclasses.replace(presets.get("spots", saved["preset"]).train, num_envs=saved["train"]["num_envs"])
     init_fn, _ = make_train(envs.make("spots"), config)
-    return checkpoint.restore(directory / "checkpoints", init_fn(jax.random.PRNGKey(0)))
+    like = init_fn(jax.random.PRNGKey(0))
+    return checkpoint.restore(directory / subdir, checkpoint.lean(like) if subdir == "policy" else like)
 
 
 def test_tiny_run_writes_outputs_and_resumes_exactly(capsys, in_tmp):
@@ -107,3 +113,45 @@ def test_tiny_run_writes_outputs_and_resumes_exactly(capsys, in_tmp):
     assert int(a.iteration) == int(b.iteration) == 3
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_seed_keys_are_the_single_run_keys():
+    keys = run.seed_keys([3, 0, 7])
+    for i, seed in enumerate([3, 0, 7]):
+        np.testing.assert_array_equal(np.asarray(keys[i]), np.asarray(jax.random.PRNGKey(seed)))
+
+
+def test_seeds_train_together_and_match_single_runs(capsys, in_tmp):
+    # Seed 0 in second place, so the test sees that row 1 of the batch is seed 0's run.
+    code, err = call(TINY + ["--seeds", "2", "0", "--checkpoint-every", "0", "--out", "group"], capsys)
+    assert code == 0, err
+    group = in_tmp / "group"
+    aggregate = json.loads((group / "summary.json").read_text())
+    assert aggregate["seeds"] == [2, 0] and aggregate["key_figure"] == "all_spots_fraction"
+    per_seed = {s: json.loads((group / f"seed{s}" / "summary.json").read_text()) for s in (2, 0)}
+    assert aggregate["per_seed"] == {str(s): per_seed[s]["all_spots_fraction"] for s in (2, 0)}
+    assert aggregate["min"] == min(aggregate["per_seed"].values())
+    for s in (2, 0):
+        seed_dir = group / f"seed{s}"
+        for name in ("config.json", "metrics.jsonl", "summary.json", "trajectories.png", "tb", "policy"):
+            assert (seed_dir / name).exists(), (s, name)
+        assert not (seed_dir / "checkpoints").exists()  # --checkpoint-every 0: the policy export only
+        assert json.loads((seed_dir / "config.json").read_text())["seed"] == s
+
+    assert call(TINY + ["--seed", "0", "--out", "single"], capsys)[0] == 0
+    # Batched float arithmetic differs from the single run's in the last bits: the first
+    # iteration is bitwise equal, the state after two within rtol 1e-3 / atol 1e-5.
+    batched_lines = (group / "seed0" / "metrics.jsonl").read_text().splitlines()
+    single_lines = (in_tmp / "single" / "metrics.jsonl").read_text().splitlines()
+    first_b, first_s = json.loads(batched_lines[0]), json.loads(single_lines[0])
+    assert {k: v for k, v in first_b.items() if k != "wall_s"} == {k: v for k, v in first_s.items() if k != "wall_s"}
+    a = _final_state(group / "seed0", "policy")
+    b = _final_state(in_tmp / "single", "checkpoints")
+    assert int(a.iteration) == int(b.iteration) == 2
+    for x, y in zip(jax.tree.leaves(a.replace(buffer=None)), jax.tree.leaves(b.replace(buffer=None))):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-3, atol=1e-5)
+    # A seed directory resumes as a single run only from full checkpoints; the policy
+    # export is what experiments.evaluate reads.
+    from domcur_jax import checkpoint
+
+    assert checkpoint.trained_state_dir(group / "seed0") == group / "seed0" / "policy"
