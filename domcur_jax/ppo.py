@@ -18,6 +18,7 @@ import optax
 from flax import struct
 
 from domcur_jax.networks import MLP
+from domcur_jax.normalizer import RunningStats
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,6 +55,18 @@ class PPOParams:
     policy: dict
     value: dict
     log_std: jax.Array
+
+
+@struct.dataclass
+class Trajectories:
+    """One iteration's experience, time-major (T, B, ...), as PPO learns from it."""
+
+    inputs: jax.Array  # (T, B, input_size) normalised policy/value inputs
+    actions: jax.Array  # (T, B, action_size) sampled u
+    log_probs: jax.Array  # (T, B) log pi_old(u | x)
+    rewards: jax.Array  # (T, B)
+    terminal: jax.Array  # (T, B) bool: the episode ends after step t
+    weights: jax.Array  # (T, B) 1 for usable steps, 0 for masked ones
 
 
 @struct.dataclass
@@ -241,3 +254,44 @@ def update(
         epoch, (params, opt_state), jax.random.split(key, config.epochs)
     )
     return params, opt_state, jax.tree.map(jnp.mean, infos)
+
+
+def normalize_rewards(
+    rewards: jax.Array, weights: jax.Array, return_stats: RunningStats, gamma: float
+) -> tuple[jax.Array, RunningStats]:
+    """Rewards (T, B) divided by the running std of discounted returns, which this batch updates."""
+    _, discounted = jax.lax.scan(
+        lambda g, x: (x + gamma * g,) * 2, jnp.zeros_like(rewards[0]), rewards, reverse=True
+    )
+    return_stats = return_stats.merge(discounted, weights)
+    return rewards / return_stats.std, return_stats
+
+
+def learn(
+    params: PPOParams,
+    opt_state: optax.OptState,
+    return_stats: RunningStats,
+    trajectories: Trajectories,
+    key: jax.Array,
+    config: PPOConfig,
+    optimizer: optax.GradientTransformation,
+    clip: jax.Array | float,
+    entropy_scale: jax.Array | float = 1.0,
+    reward_normalization: bool = True,
+) -> tuple[PPOParams, optax.OptState, RunningStats, dict]:
+    """One PPO iteration on time-major trajectories: (optionally) normalise the rewards,
+    GAE with the current value net, flatten, then ``update``."""
+    t = trajectories
+    rewards = t.rewards
+    if reward_normalization:
+        rewards, return_stats = normalize_rewards(rewards, t.weights, return_stats, config.gamma)
+    values = value(params, config, t.inputs)
+    values = jnp.concatenate([values, jnp.zeros_like(values[:1])])  # no bootstrap after the last step
+    advantages, returns = gae(rewards, values, t.terminal, config.gamma, config.gae_lambda)
+    flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
+    batch = PPOBatch(
+        inputs=flat(t.inputs), actions=flat(t.actions), log_probs=flat(t.log_probs),
+        advantages=flat(advantages), returns=flat(returns), weights=flat(t.weights),
+    )
+    params, opt_state, info = update(params, opt_state, batch, key, config, optimizer, clip, entropy_scale)
+    return params, opt_state, return_stats, info

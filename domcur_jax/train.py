@@ -321,6 +321,101 @@ def make_collect(
     return collect
 
 
+def finite_episodes(rollout: Rollout) -> jax.Array:
+    """(B,) True for the episodes whose states, errors and env info are all finite."""
+
+    def all_finite(x: jax.Array) -> jax.Array:
+        return jnp.all(jnp.isfinite(x.reshape(x.shape[0], x.shape[1], -1)), axis=(0, 2))
+
+    r = rollout
+    checked = [r.obs, r.eps_pre, r.eps_post] + [x[..., None] for x in jax.tree.leaves(r.info)]
+    return functools.reduce(jnp.logical_and, [all_finite(x) for x in checked])
+
+
+def mask_nonfinite(rollout: Rollout) -> tuple[Rollout, jax.Array]:
+    """(rollout with every entry of a non-finite episode zeroed, the (B,) valid mask).
+
+    Zeroing, not only weighting, keeps NaN out of every gradient (0 * NaN = NaN).
+    """
+    valid = finite_episodes(rollout)
+
+    def zero_invalid(x: jax.Array) -> jax.Array:
+        if x.ndim >= 2 and x.shape[1] == valid.shape[0]:
+            mask = valid.reshape((1, -1) + (1,) * (x.ndim - 2))
+            return jnp.where(mask, x, jnp.zeros_like(x))
+        return x
+
+    scrubbed = rollout.replace(**{
+        f.name: jax.tree.map(zero_invalid, getattr(rollout, f.name))
+        for f in dataclasses.fields(rollout) if f.name != "xi"
+    })
+    return scrubbed, valid
+
+
+def make_model_update(
+    model: bkf.BKF, config: TrainConfig, optimizer: optax.GradientTransformation, steps_per_epoch: int
+) -> Callable[..., tuple[Any, Any, jax.Array]]:
+    """``update(nets, opt_state, stats, buffer, iteration, key) -> (nets, opt_state, loss)``:
+    Algorithm 1, line 17, ``model_epochs`` passes (``model_warmup_epochs`` in the warm-up)
+    of Eq. 6 gradient steps on pairs sampled from the buffer."""
+    model_grad = jax.value_and_grad(
+        lambda nets, stats, obs, actions, weights, key: bkf.batch_loss(
+            model, config.model, bkf.ModelParams(nets=nets, stats=stats), obs, actions, weights, key),
+        has_aux=True,
+    )
+    steps = config.model_epochs * steps_per_epoch
+    warmup_epochs = config.model_warmup_epochs
+
+    def update(nets, opt_state, stats, buffer: EpisodeBuffer, iteration: jax.Array, key: jax.Array):
+        def grad_step(carry, step_key):
+            nets, opt_state = carry
+            k_sample, k_loss = jax.random.split(step_key)
+            obs, actions, weights = buffer.sample(k_sample, config.model.batch_pairs)
+            (_, pred), grads = model_grad(nets, stats, obs, actions, weights, k_loss)
+            updates, opt_state = optimizer.update(grads, opt_state, nets)
+            return (optax.apply_updates(nets, updates), opt_state), pred
+
+        if warmup_epochs is None or warmup_epochs == config.model_epochs:
+            (nets, opt_state), losses = jax.lax.scan(grad_step, (nets, opt_state), jax.random.split(key, steps))
+            return nets, opt_state, jnp.mean(losses)
+        # A trip count that depends on the iteration: under jax.vmap over seeds (which share
+        # the iteration) only the current phase's passes run, where a lax.cond of two scans
+        # would run both. The step keys are the scan's (split(key, n)[:m] == split(key, m)).
+        warmup_steps = warmup_epochs * steps_per_epoch
+        keys = jax.random.split(key, max(steps, warmup_steps))
+        num_steps = jnp.where(iteration < config.model_warmup, warmup_steps, steps)
+
+        def body(i, carry):
+            params, loss_sum = carry
+            params, loss = grad_step(params, keys[i])
+            return params, loss_sum + loss
+
+        (nets, opt_state), loss_sum = jax.lax.fori_loop(0, num_steps, body, ((nets, opt_state), jnp.zeros(())))
+        return nets, opt_state, loss_sum / num_steps
+
+    return update
+
+
+def iteration_metrics(
+    rollout: Rollout, terms: rewards.RewardTerms, reward: jax.Array, policy_valid: jax.Array,
+    model_loss: jax.Array, num_masked: jax.Array,
+) -> dict[str, jax.Array]:
+    """Per-episode means over the policy's finite episodes (r_cur and eps_pre per step)."""
+    steps = rollout.eps_pre.shape[0]
+    n_valid = jnp.maximum(jnp.sum(policy_valid), 1)
+    per_episode = lambda x: jnp.sum(jnp.sum(x, axis=0) * policy_valid) / n_valid  # noqa: E731
+    return dict(
+        model_loss=model_loss,
+        r_cur=per_episode(rollout.eps_pre - rollout.eps_post) / steps,
+        eps_pre=per_episode(rollout.eps_pre) / steps,
+        episode_return=per_episode(reward),
+        control_cost=per_episode(rollout.control_cost),
+        contact_cost=per_episode(rollout.contact_cost),
+        nonfinite_episodes=num_masked,
+        **terms.cost_shares(jnp.broadcast_to(policy_valid[None], reward.shape)),
+    )
+
+
 def make_train(
     env: Any, config: TrainConfig, buffer_episodes: int | None = None, donate_state: bool = True
 ) -> tuple[Callable[[jax.Array], TrainState], Callable[[TrainState], tuple[TrainState, dict]]]:
@@ -328,17 +423,14 @@ def make_train(
 
     ``buffer_episodes`` overrides the device-fitted capacity (``buffer_capacity``).
     With ``donate_state`` (the default) train_step donates its input state to XLA, so the
-    new state is written into the old one's memory: without it every call copies the whole
-    model buffer (80 MB for the spots preset; on the 2-core CPU the spots train_step took
-    0.530 s instead of 0.552 s, benchmarks/RESULTS.md). The state passed in is then
-    deleted; write ``ts, m = train_step(ts)``.
+    new state is written into the old one's memory instead of copying the model buffer
+    every call; the state passed in is then deleted (write ``ts, m = train_step(ts)``).
     Pass ``donate_state=False`` to call train_step more than once on the same state.
     Under an outer ``jax.jit``/``jax.vmap`` the donation is the outer function's choice.
     """
     model = make_model(env, config)
     method = rewards.method(config.method)
     capacity = buffer_episodes if buffer_episodes is not None else buffer_capacity(env, config)[0]
-    pair_capacity = capacity // 2
     transitions = config.num_envs * env.episode_length
     if transitions % config.ppo.minibatches:
         raise ValueError(
@@ -350,8 +442,15 @@ def make_train(
     model_optimizer = optax.chain(
         optax.clip_by_global_norm(config.model.max_grad_norm), optax.adam(config.model.learning_rate)
     )
+    model_update = make_model_update(
+        model, config, model_optimizer, math.ceil(config.num_envs / 2 / config.model.batch_pairs)
+    )
     input_size = policy_input_size(env, config)
-    model_steps_per_epoch = math.ceil(config.num_envs / 2 / config.model.batch_pairs)
+    half = config.num_envs // 2
+    # Both episodes of the first model_random_pairs pairs (see TrainConfig); none by default.
+    pair_is_random = np.arange(half) < (config.model_random_pairs if method.learns_policy else 0)
+    random_envs = jnp.asarray(np.tile(pair_is_random, 2)) if pair_is_random.any() else None
+    last_step = (jnp.arange(env.episode_length) == env.episode_length - 1)[:, None]
 
     def init_fn(key: jax.Array) -> TrainState:
         k_policy, k_model, k_rng = jax.random.split(key, 3)
@@ -364,171 +463,69 @@ def make_train(
             model_opt=model_optimizer.init(model_params.nets),
             obs_stats=RunningStats.create(env.obs_size),
             return_stats=RunningStats.create(),
-            buffer=EpisodeBuffer.create(pair_capacity, env.episode_length, env.obs_size, env.action_size),
+            buffer=EpisodeBuffer.create(capacity // 2, env.episode_length, env.obs_size, env.action_size),
             rng=k_rng,
             iteration=jnp.zeros((), jnp.int32),
             nonfinite_episodes=jnp.zeros((), jnp.int32),
         )
 
-    def reward_terms(r: Rollout) -> rewards.RewardTerms:  # line 13
+    def reward_terms(r: Rollout) -> rewards.RewardTerms:
         return method.reward_terms(
             r.eps_pre, r.eps_post, r.task_reward, r.control_cost, r.contact_cost,
             config.curiosity_lambda, config.control_cost_coef, config.contact_cost_coef,
         )
 
-    def finite_episodes(r: Rollout) -> jax.Array:  # (B,) bool
-        def all_finite(x: jax.Array) -> jax.Array:
-            return jnp.all(jnp.isfinite(x.reshape(x.shape[0], x.shape[1], -1)), axis=(0, 2))
-
-        checked = [r.obs, r.eps_pre, r.eps_post] + [x[..., None] for x in jax.tree.leaves(r.info)]
-        return functools.reduce(jnp.logical_and, [all_finite(x) for x in checked])
-
-    def scrub(r: Rollout, valid: jax.Array) -> Rollout:
-        """Zero every entry of masked episodes so no NaN reaches a gradient (0 * NaN = NaN)."""
-
-        def zero_invalid(x: jax.Array) -> jax.Array:
-            if x.ndim >= 2 and x.shape[1] == valid.shape[0]:
-                mask = valid.reshape((1, -1) + (1,) * (x.ndim - 2))
-                return jnp.where(mask, x, jnp.zeros_like(x))
-            return x
-
-        return r.replace(**{
-            f.name: jax.tree.map(zero_invalid, getattr(r, f.name))
-            for f in dataclasses.fields(r) if f.name != "xi"
-        })
-
-    # --- Algorithm 1, line 16: policy update -----------------------------------------
-    def policy_update(ts: TrainState, r: Rollout, reward: jax.Array, valid: jax.Array, key):
-        weights = jnp.broadcast_to(valid[None].astype(jnp.float32), reward.shape)
-        return_stats = ts.return_stats
-        if config.reward_normalization:
-            _, discounted = jax.lax.scan(
-                lambda g, x: (x + config.ppo.gamma * g,) * 2, jnp.zeros_like(reward[0]), reward,
-                reverse=True,
-            )
-            return_stats = return_stats.merge(discounted, weights)
-            reward = reward / return_stats.std
-        values = ppo.value(ts.policy, config.ppo, r.policy_inputs)
-        values = jnp.concatenate([values, jnp.zeros_like(values[:1])])  # terminal at the end
-        terminal = r.done | (jnp.arange(env.episode_length) == env.episode_length - 1)[:, None]
-        advantages, returns = ppo.gae(reward, values, terminal, config.ppo.gamma, config.ppo.gae_lambda)
-        flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
-        batch = ppo.PPOBatch(
-            inputs=flat(r.policy_inputs), actions=flat(r.unit_actions), log_probs=flat(r.log_probs),
-            advantages=flat(advantages), returns=flat(returns), weights=flat(weights),
+    def policy_update(ts: TrainState, r: Rollout, reward: jax.Array, valid: jax.Array, key: jax.Array):
+        """PPO on this iteration's episodes; nothing of the policy learns in the model-only
+        warm-up (not the value net, nor the return statistics), so the warm-up is the same
+        for every method. Under jax.vmap the cond is a select that computes both branches."""
+        learner = (ts.policy, ts.policy_opt, ts.return_stats)
+        if not method.learns_policy:
+            return learner, {}
+        trajectories = ppo.Trajectories(
+            inputs=r.policy_inputs, actions=r.unit_actions, log_probs=r.log_probs, rewards=reward,
+            terminal=r.done | last_step,
+            weights=jnp.broadcast_to(valid[None].astype(jnp.float32), reward.shape),
         )
-        clip = config.clip_at(ts.iteration)
-        entropy_scale = clip / config.ppo.clip if config.ppo.clip > 0 else 1.0
-        policy, policy_opt, info = ppo.update(
-            ts.policy, ts.policy_opt, batch, key, config.ppo, policy_optimizer, clip, entropy_scale
-        )
-        info["clip"] = clip
-        return ts.replace(policy=policy, policy_opt=policy_opt, return_stats=return_stats), info
 
-    # --- Algorithm 1, line 17: model update ------------------------------------------
-    def model_loss(nets, stats, obs, actions, weights, key):
-        return bkf.batch_loss(model, config.model, bkf.ModelParams(nets=nets, stats=stats),
-                              obs, actions, weights, key)
+        def learn(learner):
+            clip = config.clip_at(ts.iteration)
+            entropy_scale = clip / config.ppo.clip if config.ppo.clip > 0 else 1.0
+            *learner, info = ppo.learn(*learner, trajectories, key, config.ppo, policy_optimizer, clip,
+                                       entropy_scale, config.reward_normalization)
+            return tuple(learner), {**info, "clip": clip}
 
-    model_grad = jax.value_and_grad(model_loss, has_aux=True)
+        def frozen(learner):
+            return learner, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(learn, learner)[1])
 
-    def model_update(ts: TrainState, key: jax.Array) -> tuple[TrainState, jax.Array]:
-        def grad_step(carry, step_key):
-            nets, opt_state = carry
-            k_sample, k_loss = jax.random.split(step_key)
-            obs, actions, weights = ts.buffer.sample(k_sample, config.model.batch_pairs)
-            (_, pred), grads = model_grad(nets, ts.model.stats, obs, actions, weights, k_loss)
-            updates, opt_state = model_optimizer.update(grads, opt_state, nets)
-            return (optax.apply_updates(nets, updates), opt_state), pred
-
-        steps = config.model_epochs * model_steps_per_epoch
-        warmup_epochs = config.model_warmup_epochs
-        if warmup_epochs is None or warmup_epochs == config.model_epochs:
-            (nets, model_opt), losses = jax.lax.scan(
-                grad_step, (ts.model.nets, ts.model_opt), jax.random.split(key, steps)
-            )
-            loss = jnp.mean(losses)
-        else:
-            # A loop whose trip count depends on the iteration: under jax.vmap over seeds
-            # (which share the iteration) it runs only the passes of the current phase,
-            # where a lax.cond of two scans would run both. The step keys are those the
-            # scan above would use (split(key, n)[:m] == split(key, m)).
-            warmup_steps = warmup_epochs * model_steps_per_epoch
-            keys = jax.random.split(key, max(steps, warmup_steps))
-            num_steps = jnp.where(ts.iteration < config.model_warmup, warmup_steps, steps)
-
-            def body(i, carry):
-                params, loss_sum = carry
-                params, loss = grad_step(params, keys[i])
-                return params, loss_sum + loss
-
-            (nets, model_opt), loss_sum = jax.lax.fori_loop(
-                0, num_steps, body, ((ts.model.nets, ts.model_opt), jnp.zeros(()))
-            )
-            loss = loss_sum / num_steps
-        return ts.replace(model=ts.model.replace(nets=nets), model_opt=model_opt), loss
-
-    # Both episodes of the first model_random_pairs pairs (see TrainConfig); none by default.
-    half = config.num_envs // 2
-    pair_is_random = np.arange(half) < (config.model_random_pairs if method.learns_policy else 0)
-    random_envs = jnp.asarray(np.tile(pair_is_random, 2)) if pair_is_random.any() else None
+        return jax.lax.cond(ts.iteration >= config.model_warmup, learn, frozen, learner)
 
     def train_step(ts: TrainState) -> tuple[TrainState, dict]:
         rng, k_xi, k_collect, k_policy, k_model = jax.random.split(ts.rng, 5)
-        # Line 4, one xi per pair of episodes (the model's context and target episodes).
+        # Line 4: one xi per pair of episodes (env i and i + num_envs/2: the model's
+        # context and target episodes).
         xi = jnp.tile(jax.vmap(env.sample_domain)(jax.random.split(k_xi, half)), (2, 1))
-        rollout = collect(ts, k_collect, xi, random_envs)
-        valid = finite_episodes(rollout)
-        rollout = scrub(rollout, valid)
-        # The policy learns from, and reports on, its own finite episodes only.
-        policy_valid = valid if random_envs is None else valid & ~random_envs
-        terms = reward_terms(rollout)
+        # Lines 5-15: reset, then step with pre/post-update errors and belief updates.
+        rollout, valid = mask_nonfinite(collect(ts, k_collect, xi, random_envs))
+        policy_valid = valid if random_envs is None else valid & ~random_envs  # the policy's own episodes
+        terms = reward_terms(rollout)  # line 13: r = lambda r_cur - costs
         reward = jnp.where(valid[None], terms.total, 0.0)
-        metrics: dict[str, jax.Array] = {}
-        if method.learns_policy:
-            # During the model-only warm-up nothing of the policy learns: not the value
-            # network, nor the return statistics. So the warm-up is the same for every
-            # method (its rewards go unused) and one warm-up can start several methods
-            # (experiments.evaluate trains curiosity from domain curiosity's). Under
-            # jax.vmap the cond becomes a select that computes both branches.
-            def learn(ts: TrainState) -> tuple[TrainState, dict]:
-                return policy_update(ts, rollout, reward, policy_valid, k_policy)
-
-            def frozen(ts: TrainState) -> tuple[TrainState, dict]:
-                info_shapes = jax.eval_shape(learn, ts)[1]
-                return ts, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), info_shapes)
-
-            ts, info = jax.lax.cond(ts.iteration >= config.model_warmup, learn, frozen, ts)
-            metrics.update(info)
-        weights_tb = jnp.broadcast_to(policy_valid[None], rollout.log_probs.shape)
-        ts = ts.replace(obs_stats=ts.obs_stats.merge(rollout.obs[:-1], weights_tb))
-        episodes_obs = jnp.swapaxes(rollout.obs, 0, 1)  # (B, T+1, obs)
-        episodes_actions = jnp.swapaxes(rollout.actions, 0, 1)
+        (policy, policy_opt, return_stats), ppo_info = policy_update(ts, rollout, reward, policy_valid, k_policy)  # 16
+        # Line 17: the episodes join the model's statistics and buffer, then the model trains.
+        episodes_obs, episodes_actions = jnp.swapaxes(rollout.obs, 0, 1), jnp.swapaxes(rollout.actions, 0, 1)
         model_params = model.update_stats(ts.model, episodes_obs, episodes_actions, valid)
         as_pairs = lambda x: jnp.swapaxes(x.reshape((2, -1) + x.shape[1:]), 0, 1)  # noqa: E731
-        pair_valid = valid[:half] & valid[half:]
-        buffer = ts.buffer.push(as_pairs(episodes_obs), as_pairs(episodes_actions), pair_valid)
-        ts = ts.replace(model=model_params, buffer=buffer)
-        ts, loss = model_update(ts, k_model)
-        num_masked = config.num_envs - jnp.sum(valid).astype(jnp.int32)
-        n_valid = jnp.maximum(jnp.sum(policy_valid), 1)
-        per_episode = lambda x: jnp.sum(jnp.sum(x, axis=0) * policy_valid) / n_valid  # noqa: E731
-        r_cur = rollout.eps_pre - rollout.eps_post
-        metrics.update(
-            model_loss=loss,
-            r_cur=per_episode(r_cur) / env.episode_length,
-            eps_pre=per_episode(rollout.eps_pre) / env.episode_length,
-            episode_return=per_episode(reward),
-            control_cost=per_episode(rollout.control_cost),
-            contact_cost=per_episode(rollout.contact_cost),
-            nonfinite_episodes=num_masked,
-            **terms.cost_shares(jnp.broadcast_to(policy_valid[None], reward.shape)),
+        buffer = ts.buffer.push(as_pairs(episodes_obs), as_pairs(episodes_actions), valid[:half] & valid[half:])
+        nets, model_opt, model_loss = model_update(
+            model_params.nets, ts.model_opt, model_params.stats, buffer, ts.iteration, k_model
         )
-        ts = ts.replace(
-            rng=rng,
-            iteration=ts.iteration + 1,
+        num_masked = config.num_envs - jnp.sum(valid).astype(jnp.int32)
+        new_ts = TrainState(
+            policy=policy, policy_opt=policy_opt, model=model_params.replace(nets=nets), model_opt=model_opt,
+            obs_stats=ts.obs_stats.merge(rollout.obs[:-1], jnp.broadcast_to(policy_valid[None], reward.shape)),
+            return_stats=return_stats, buffer=buffer, rng=rng, iteration=ts.iteration + 1,
             nonfinite_episodes=ts.nonfinite_episodes + num_masked,
         )
-        return ts, metrics
+        return new_ts, {**ppo_info, **iteration_metrics(rollout, terms, reward, policy_valid, model_loss, num_masked)}
 
     return jax.jit(init_fn), jax.jit(train_step, donate_argnums=0 if donate_state else ())
