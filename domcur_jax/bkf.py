@@ -1,4 +1,4 @@
-"""Backprop-Kalman-filter (BKF) adaptable dynamics model (DESIGN.md §5; paper §III-C).
+"""Backprop-Kalman-filter (BKF) adaptable dynamics model (paper §III-C; docs/architecture.md, "The model").
 
 Three parts:
 1. measurement network g(s, a, s') -> (m_t, r_t): a measurement of a static latent

@@ -1,4 +1,4 @@
-"""Turn on JAX's persistent compilation cache (DESIGN.md §11: compiles are slow on CPU)."""
+"""Turn on JAX's persistent compilation cache (compiles are slow on the CPU)."""
 from __future__ import annotations
 
 import os

@@ -2,9 +2,9 @@
 
 The policy acts in units of the environment's ``action_limit`` (a = action_limit * u,
 u ~ N(mu(x), sigma)); log-probabilities are of u. The clip coefficient is an argument
-of the update, not a constant, because the curriculum ramps it from 0 (DESIGN.md §7).
-With clip = 0 the policy is frozen exactly (its surrogate term is switched off; the
-caller scales the entropy bonus with the ramp too) while the value network still trains.
+of the update, not a constant, because the training loop ramps it up after the model-only
+warm-up (docs/architecture.md, "One iteration"); the caller scales the entropy bonus
+with the ramp too.
 """
 from __future__ import annotations
 
@@ -42,11 +42,8 @@ class PPOConfig:
     # Exponent beta of the exploration noise's 1/f^beta spectrum along an episode
     # (domcur_jax/noise.py): 0 (the default) is white noise, plain PPO; 1 is pink noise,
     # whose excursions keep a direction for many steps. Each step's noise is still N(0, 1),
-    # so log-probabilities are unchanged. The training loop (domcur_jax.train) colours the
-    # noise only after the model-only warm-up: pink noise from the start (spots, seed 0,
-    # CPU, 2026-12-16) made warm-up random walks that taught the BKF nothing about the
-    # spots (first-entry r_cur ~0 instead of ~2). After the warm-up it is what keeps the
-    # spots policy exploring (the spots presets use 1; benchmarks/RESULTS.md).
+    # so log-probabilities are unchanged. The training loop colours the noise only after
+    # the model-only warm-up (docs/tuning.md#ppo).
     noise_exponent: float = 0.0
 
 
@@ -197,18 +194,15 @@ def _loss(
     policy_loss = clipped_surrogate_loss(log_probs, batch.log_probs, advantages, clip, w)
     value_loss = 0.5 * _weighted_mean((value(params, config, batch.inputs) - batch.returns) ** 2, w)
     entropy = gaussian_entropy(params.log_std)
-    # clip = 0 (the warm-up) freezes the policy exactly: the surrogate's gradient would
-    # otherwise depend on float rounding of ratios around 1.
-    policy_active = (clip > 0).astype(policy_loss.dtype)
     total = (
-        policy_active * policy_loss
+        policy_loss
         + config.value_coef * value_loss
         - entropy_scale * config.entropy_coef * entropy
     )
     extra = {}
     if config.mean_bound_coef > 0:  # static: plain PPO computes none of it
         extra["mean_bound_loss"] = mean_bound_penalty(mean, w)
-        total = total + policy_active * config.mean_bound_coef * extra["mean_bound_loss"]
+        total = total + config.mean_bound_coef * extra["mean_bound_loss"]
     approx_kl = _weighted_mean(batch.log_probs - log_probs, w)
     return total, {
         "policy_loss": policy_loss,

@@ -1,4 +1,4 @@
-"""Intrinsic rewards (DESIGN.md §6; paper Eqs. 4-5).
+"""Intrinsic rewards (paper Eqs. 4-5).
 
 eps_pre / eps_post are the model's squared prediction errors of the same transition
 before and after the belief update that observed it (``BKF.prediction_error``).

@@ -15,7 +15,7 @@
 
 Both functions are pure and jitted; ``jax.vmap(train_step)`` runs independent seeds.
 Episodes whose state turns non-finite are masked out of PPO, the statistics and the
-buffer, and counted in ``metrics["nonfinite_episodes"]`` (DESIGN.md §10).
+buffer, and counted in ``metrics["nonfinite_episodes"]`` (docs/architecture.md, "One iteration").
 
 Choices where the paper is silent: the episode end is terminal for GAE (the belief
 resets, so information gain is bounded by the episode); rewards are divided by a
@@ -30,11 +30,7 @@ compared) but has no policy update; ``task`` is PPO on the environment's own rew
 the control/contact cost (the paper's task-policy baseline, e.g. FetchSlide), with the
 model trained alongside on its data. The policy samples u unbounded (PPO's log-probs use
 it); the env gets, the model is scored on and the buffer keeps a = action_limit *
-clip(u, -1, 1), the action that was applied. Feeding the model the unclipped action was a
-bug with a large effect: on spots most of r_cur came from steps with |u| >> 1 (the model
-cannot predict a move it was told was 4x longer than the one made, and the belief update
-"explained" part of it), and on findbox the policy swung the arm at out-of-range
-accelerations; with the fix the findbox GPU run went from 0 % to 54-68 % box touched.
+clip(u, -1, 1), the action that was applied (docs/tuning.md#findbox says why it matters).
 """
 from __future__ import annotations
 
@@ -165,7 +161,7 @@ class TrainConfig:
     def clip_at(self, iteration: jax.Array) -> jax.Array:
         """PPO clip coefficient: 0 during the warm-up, then a linear ramp to ppo.clip."""
         progress = (iteration - self.model_warmup + 1) / max(self.clip_ramp, 1)
-        return self.ppo.clip * jnp.clip(progress, 0.0, 1.0) * (iteration >= self.model_warmup)
+        return self.ppo.clip * jnp.clip(progress, 0.0, 1.0)
 
 
 @struct.dataclass
@@ -285,10 +281,8 @@ def make_collect(
                 k_policy, k_random = jax.random.split(step_key)
                 u, log_prob = policy_actions(x, k_policy, step_noise)
                 u = jnp.where(random_envs[:, None], random_actions(k_random), u)
-            # The env clips actions to its limits; the model (and the buffer) must see the
-            # action that was applied, or it is scored on - and the policy rewarded for -
-            # transitions with out-of-range actions it cannot have learned (an exploit
-            # found on spots: r_cur came mostly from |u| >> 1 steps). PPO keeps the raw u.
+            # The model and the buffer see the applied (clipped) action, or the policy is
+            # paid for steps the model was told wrongly about; PPO keeps the raw u.
             action = env.action_limit * jnp.clip(u, -1.0, 1.0)
             next_state = env_step(state, action)  # line 10
             s, s_next = state.obs, next_state.obs
@@ -305,9 +299,8 @@ def make_collect(
         noise = None  # white: each step draws its own
         if config.ppo.noise_exponent > 0 and method.learns_policy:
             # One coloured sequence per episode and action dimension, drawn up front, from
-            # the end of the model warm-up on. The warm-up's episodes only feed the model
-            # (the clip is 0) and keep white noise: on spots the white random walks taught
-            # the model the spots, pink-noise walks almost nothing (benchmarks/RESULTS.md).
+            # the end of the model warm-up on; the warm-up keeps white noise, whose random
+            # walks teach the model more (docs/tuning.md#ppo).
             coloured = coloured_normal(
                 jax.random.fold_in(k_act, 1), config.ppo.noise_exponent, env.episode_length,
                 (num_envs, env.action_size),

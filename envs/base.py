@@ -1,4 +1,4 @@
-"""The protocol every domcur-jax environment follows (DESIGN.md §3, §4).
+"""The protocol every domcur-jax environment follows (docs/architecture.md, "The environment protocol").
 
 An environment is a frozen dataclass whose fields are its configuration (so
 ``envs.make(name, **overrides)`` can replace them) and whose four methods are pure

@@ -1,4 +1,4 @@
-"""SpotsAndHoneypots: the paper's toy environment made concrete (DESIGN.md §4.1).
+"""SpotsAndHoneypots: the paper's toy environment made concrete.
 
 An agent moves in the arena [-10, 10]^2 by commanding a velocity. Its state is
 s = (x, y, alpha). Inside spot i (radius rho, three spots on a circle of radius 6),

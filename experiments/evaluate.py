@@ -1,4 +1,4 @@
-"""Reproduce the paper's evaluation (Tables I and II, the Bayes figure, DESIGN.md §8) for one env.
+"""Reproduce the paper's evaluation (Tables I and II, the Bayes figure) for one env.
 
     python -m experiments.evaluate --env {spots,fetchslide,findbox} [--runs DIR ...] [--seeds K]
                                    [--out DIR] [--preset auto|cpu|gpu] [--episodes N]
@@ -154,7 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = ArgumentParser(
         prog="python -m experiments.evaluate",
         description="Collect data with every collector, train the xi identifier and the next-state model on it, "
-                    "and write the paper's Tables I/II and figures (DESIGN.md §8).",
+                    "and write the paper's Tables I/II and figures.",
     )
     p.add_argument("--env", help="environment: spots, fetchslide or findbox (required)")
     p.add_argument("--runs", nargs="+", metavar="DIR",

@@ -1,5 +1,5 @@
 """Identify xi from recorded trajectories with the paper's real-world protocol (paper §IV-C,
-"Real-world xi identification"; DESIGN.md §8).
+"Real-world xi identification").
 
     python -m experiments.identify --data FILE.npz [--out DIR] [--seed N] [--steps K]
                                    [--split {group,episode}]

@@ -1,4 +1,4 @@
-"""Exact Bayes posterior over xi in SpotsAndHoneypots (DESIGN.md §8; domcur_jax/evaluation/bayes_spots.py)."""
+"""Exact Bayes posterior over xi in SpotsAndHoneypots (domcur_jax/evaluation/bayes_spots.py)."""
 import math
 
 import jax

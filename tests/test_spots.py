@@ -1,4 +1,4 @@
-"""SpotsAndHoneypots semantics (DESIGN.md §4.1)."""
+"""SpotsAndHoneypots semantics."""
 import math
 
 import jax

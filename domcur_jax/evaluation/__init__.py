@@ -1,1 +1,1 @@
-"""Evaluation of data-collection policies (DESIGN.md §8)."""
+"""Evaluation of data-collection policies (docs/architecture.md, "Evaluation")."""

@@ -1,4 +1,4 @@
-"""Exact Bayes posterior over xi in SpotsAndHoneypots (DESIGN.md §8, spots only).
+"""Exact Bayes posterior over xi in SpotsAndHoneypots (spots only; docs/architecture.md, "Evaluation").
 
 Observation law (``envs/spots.py``, ``SpotsAndHoneypots.alpha_mean_and_var``): the observation
 s_t = (x, y, alpha) carries the position the agent is at after step t and an alpha drawn *at

@@ -1,4 +1,4 @@
-"""Data collectors for the evaluations of DESIGN.md §8 (paper §IV): each one records a fixed
+"""Data collectors for the evaluations (paper §IV; docs/architecture.md, "Evaluation"): each one records a fixed
 number of episodes of (s, a, s', xi) with a given key.
 
 Collectors

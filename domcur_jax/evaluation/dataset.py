@@ -1,4 +1,4 @@
-"""Recorded episodes for the evaluations of DESIGN.md §8: a pytree, a split and an .npz layout.
+"""Recorded episodes for the evaluations (docs/architecture.md, "Evaluation"): a pytree, a split and an .npz layout.
 
 A ``TransitionDataset`` holds N episodes of T transitions each (all episodes have the same
 length, as everywhere in this project), batch-major:

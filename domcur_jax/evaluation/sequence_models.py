@@ -1,4 +1,4 @@
-"""Recurrent evaluators of collected data (DESIGN.md §8; paper §IV, "xi identification" and
+"""Recurrent evaluators of collected data (paper §IV, "xi identification" and
 "Next state prediction").
 
 Two models, each trained from scratch on one collector's data and scored on a held-out set:

@@ -23,55 +23,9 @@ class Preset:
 
 
 def _spots(name: str) -> Preset:
-    # Tuned on the 2-core CPU (see the issue notes): a faster model (lr 3e-3, 8 warm-up passes)
-    # than the library defaults, and a small entropy bonus.
-    # Why the causal context with a one-belief window, the long model-only warm-up and the
-    # belief in the policy input (measured 2026-12-13/14, seed 0, 2 cores): from
-    # random-walk data the pair context learned the spots very slowly (~0.5 % of a first
-    # spot entry's error explained after 150 model-only iterations), and the causal
-    # context with every past belief only to 7-12 % after 300, because most of the beliefs
-    # it scores an in-spot target with predate the spot's entry. Scoring each target with
-    # the latest belief only (causal_window=1) reached 59-77 % in 300 iterations (and made
-    # train_step ~1.4x faster), so the policy starts with every spot worth about the same.
-    # With the belief in its input the policy can tell which spots it has measured.
-    # Outcome of the default command (code of 2026-12-14): spots [1, 1, 0], honeypot 0 %
-    # of steps, 5 min 14 s; the same maths before a reordering of the loss's float
-    # operations gave [1, 0.6, 0.98], honeypot 10 %. So the third spot is now a PPO
-    # exploration problem, not a model one: when PPO starts, the spot it will never
-    # visit is worth as much as the others (first-entry r_cur ~2 of an error of 2.5),
-    # but within 25 iterations the policy's mean saturates past the action clip on a
-    # two-spot route that ends parked in a corner, and it never returns. Continuing from
-    # one warm-up (benchmarks/RESULTS.md) with a policy mean bound (ppo.mean_bound_coef
-    # 1 or 10), entropy 0.03-0.05, PPO lr 1e-4, a 200-iteration clip ramp, 512 envs, or a
-    # quarter of random pairs for the model (model_random_fraction=0.25, which keeps the
-    # unvisited spot's value at ~1.9 to the end) all still ended on two spots (all three
-    # in <= 6 % of episodes), so none of these is on here. Nor did (2026-12-16) a
-    # state-only policy input (one seed [1, 1, 1] under vmap, the same seed unbatched
-    # [0, 0, 1]), gamma 0.9, a 10x lower PPO learning rate or pink noise from iteration 0: the
-    # policy leaves all but one or two spots within 25-50 PPO iterations because a small
-    # bias of the action mean moves every 100-step episode by metres, and staying inside
-    # the first spot found keeps paying r_cur (benchmarks/RESULTS.md).
-    # Hidden layers (128, 128) instead of (64, 64) (2026-12-16, CPU): the larger model pays
-    # less for hovering in a spot (1.1 instead of 2.9 over 76 steps, model-only probe).
-    # With 8 model passes per iteration throughout it entered all three spots with seed 0
-    # (100 % of episodes) but not seed 1 (31 %), at ~24,000 env-steps/s.
-    # Now (2026-12-16, later): 8 passes only in the model-only warm-up, then 2
-    # (model_warmup_epochs=8, model_epochs=2: the PPO-phase train_step ~2.2x faster), and
-    # pink exploration noise (noise_exponent=1) from the end of the warm-up on; the warm-up
-    # itself stays white (domcur_jax.train). Seeds 0-3 with `python -m experiments.run
-    # --env spots --seed s`: all three spots in 100 %, 100 %, 100 %, 51 % of evaluation
-    # episodes (seed 3 entered spot 0 in half of them), honeypot 0.5-8.5 % of steps, 7.5-8
-    # min each. The same with white noise: 0 %, 99 %, 0 %, 0 % (one spot never found, the
-    # collapse above). The pink noise's excursions keep the policy finding the spot its
-    # route would leave out; not every seed, so the result is still seed-dependent.
-    # Since the warm-up updates only the model (520e9fb; before, the zero-clip PPO of the
-    # warm-up still moved the policy's std through the entropy bonus and trained the
-    # value net), the same four seeds give 0.53, 1.00, 1.00, 0.91 (seed 0 enters spot 1
-    # in 53 % of episodes), honeypot 0.04-7 % of steps, 6.5 min each: again three in four.
-    # Continued to 900 iterations (their checkpoints resumed; nothing in train_step depends
-    # on the run's length) the four seeds gave 1.00, 0.89, 1.00, 0.95 (honeypot 0.1-5 %),
-    # curiosity still 99 % in the honeypot: the policies that half-enter a spot at 700 go on
-    # to enter it. So the preset runs 900 iterations (~8 min on 2 cores).
+    # Causal window-1 loss, a long model-only warm-up with 8 model passes (2 after it),
+    # the belief in the policy input and pink exploration noise after the warm-up: why
+    # each, and what was measured, is in docs/tuning.md#spots.
     model = ModelConfig(hidden=(128, 128), latent_size=8, learning_rate=3e-3, context="causal", causal_window=1)
     common = dict(model=model, model_warmup=300, clip_ramp=60, model_epochs=2, model_warmup_epochs=8,
                   policy_input="state_belief")
@@ -157,10 +111,6 @@ def _fetchslide(name: str) -> Preset:
 
 
 _BUILDERS = {"spots": _spots, "findbox": _findbox, "fetchslide": _fetchslide}
-
-
-def available(env_name: str) -> tuple[str, ...]:
-    return PRESET_NAMES if env_name in _BUILDERS else ()
 
 
 def get(env_name: str, preset: str = "auto") -> Preset:
