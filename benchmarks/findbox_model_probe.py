@@ -1,7 +1,7 @@
 """Can the BKF express the hidden box? Its reward on scripted findbox data, by transition class.
 
     python benchmarks/findbox_model_probe.py [--prediction affine|mlp] [--context pair]
-        [--pairs 48] [--updates 1500] [--seed 0] [--json OUT.json]
+        [--pairs 32] [--steps 100] [--updates 1500] [--seed 0] [--json OUT.json]
 
 Collects episode pairs of one xi each with three scripted collectors (random Gaussian
 actions, random reach, reach into the box), trains the BKF on two thirds of the pairs with
@@ -131,7 +131,9 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--prediction", default=None, help="prediction head (default: the preset's)")
     p.add_argument("--context", default=None, help="Eq. 6 context (default: the preset's)")
     p.add_argument("--causal-window", type=int, default=None, help="with --context causal")
-    p.add_argument("--pairs", type=int, default=48, help="episode pairs per collector (default 48)")
+    p.add_argument("--pairs", type=int, default=32, help="episode pairs per collector (default 32)")
+    p.add_argument("--steps", type=int, default=100,
+                   help="steps per episode (default 100: a reach settles within 50, contact-rich MJX steps are slow)")
     p.add_argument("--updates", type=int, default=1500, help="model gradient steps (default 1500)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", help="write the result here")
@@ -142,7 +144,7 @@ def main(argv: list[str] | None = None) -> dict:
     changes = {k: v for k, v in (("prediction", args.prediction), ("context", args.context),
                                  ("causal_window", args.causal_window)) if v is not None}
     config = dataclasses.replace(preset.train.model, **changes)
-    env = envs.make("findbox", **preset.env_overrides)
+    env = envs.make("findbox", **{**preset.env_overrides, "episode_length": args.steps})
     model = bkf.BKF.from_config(env.obs_size, env.action_size, config)
     k_data, k_model = jax.random.split(jax.random.PRNGKey(args.seed))
     data = collect_pairs(env, args.pairs, k_data, preset.train.random_action_std)
@@ -172,7 +174,7 @@ def main(argv: list[str] | None = None) -> dict:
     per_step = lambda key: {c: t[key] / max(t["steps"], 1) for c, t in totals.items()}  # noqa: E731
     result = {
         "model": dataclasses.asdict(config),
-        "updates": args.updates, "pairs_per_collector": args.pairs, "held_out_pairs": held, "seed": args.seed,
+        "updates": args.updates, "pairs_per_collector": args.pairs, "steps_per_episode": args.steps, "held_out_pairs": held, "seed": args.seed,
         "r_cur_per_step": per_step("r_cur"),
         "eps_pre_per_step": per_step("eps_pre"),
         "contact_force_per_step_n": per_step("force"),

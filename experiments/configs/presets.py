@@ -44,29 +44,30 @@ def _spots(name: str) -> Preset:
     )
 
 
-# Start pose of the findbox experiments: the hand pointing down 0.1 m above the box's
-# top face height, at the near edge of the box range (tool centre point (0.40, 0, 0.30),
-# found by inverse kinematics of joints 2, 4, 6 from the ready pose). From Franka's ready
-# pose (TCP at z = 0.49) a random policy touched the box in 1 % of episodes and the first
-# GPU domain-curiosity run never found it: it learned to bang the arm on the table.
+# Start pose of the findbox experiments: the hand pointing down 0.1 m above the box's top
+# face height, at the near edge of the box range (docs/tuning.md#findbox).
 FINDBOX_SEARCH_START = {"q_init": (0.0, -0.4186, 0.0, -2.5788, 0.0, 2.1601, 0.7854)}
+FINDBOX_CONTACT_COST = 1e-2  # c_f per N of contact force
 
 
 def _findbox(name: str) -> Preset:
-    # The box shows only through contact, so the contact penalty is kept small next to the
-    # curiosity term (c_f = 1e-3 per N); control cost as in the library default. The BKF's
-    # latent is small (xi is 2-D). 50 Hz, 250-step episodes: a CPU iteration of 16 episodes
-    # is 4000 MJX control steps, so the CPU preset is a smoke-scale run only.
-    model = ModelConfig(hidden=(128, 128), latent_size=4, learning_rate=1e-3, batch_pairs=32)
-    # The random collector's sigma is the initial policy's (0.5 x action_limit = 2.5 rad/s²).
-    common = dict(model=model, contact_cost_coef=1e-2, control_cost_coef=1e-3, random_action_std=2.5)
+    # The box shows only through contact, where the hand is: the mlp prediction head can
+    # express that as a function of the belief, the affine one cannot (docs/tuning.md#findbox,
+    # benchmarks/RESULTS.md#findbox-model-probe). The latent is small (xi is 2-D).
+    model = ModelConfig(hidden=(128, 128), latent_size=4, learning_rate=1e-3, batch_pairs=32, prediction="mlp")
+    # c: the library default. c_f: a 50 N table contact must cost more than the r_cur a
+    # table-contact step earns (experiments/gpu/findbox_session.py derives it from the
+    # model probe). The random collector's sigma is the initial policy's (2.5 rad/s^2).
+    common = dict(model=model, contact_cost_coef=FINDBOX_CONTACT_COST, control_cost_coef=1e-3,
+                  random_action_std=2.5)
     if name == "cpu":
+        # 32 episodes of 250 steps per iteration: 8000 MJX control steps, a smoke-scale run.
         return Preset(
             "cpu",
             TrainConfig(num_envs=32, model_warmup=20, clip_ramp=20, model_epochs=4, buffer_episodes=4000,
                         ppo=PPOConfig(minibatches=4), **common),
             iterations=150,
-            description="SMALL CPU run (32 episodes x 150 iterations, ~11 min on 2 cores; far from "
+            description="SMOKE RUN on the CPU (32 episodes x 150 iterations, ~11 min on 2 cores; far from "
                         "the paper's scale: use a GPU for that)",
             env_overrides=FINDBOX_SEARCH_START,
         )
@@ -75,11 +76,6 @@ def _findbox(name: str) -> Preset:
         TrainConfig(num_envs=2048, model_warmup=20, clip_ramp=30, model_epochs=4,
                     ppo=PPOConfig(minibatches=8, entropy_coef=0.0),
                     **{**common, "model": dataclasses.replace(model, batch_pairs=128)}),
-        # Measured on an H100 (2026-12-13, after the applied-action fix in train.py):
-        # 120 iterations -> box touched in 54 % of evaluation episodes (316 s of training),
-        # 200 iterations -> 68 % (488 s; 8.5 min wall with compile and evaluation). The
-        # random policy touches it in 2 %. The target is 80 %; not reached yet.
-        # Seed-dependent: seed 1 (H200, same preset) touched it in 0 % of episodes.
         iterations=200,
         description="GPU run: 2048 parallel episodes x 200 iterations",
         env_overrides=FINDBOX_SEARCH_START,
