@@ -1,9 +1,10 @@
 """Orbax checkpoints of the whole TrainState (optimiser states, normalisers, buffer, RNG).
 
 ``save(directory, ts)`` writes ``directory/<iteration>``; ``restore(directory, like)``
-reads the latest one into the structure of ``like`` (e.g. ``init_fn(key)``), so a
-resumed run continues exactly where it stopped. A checkpoint that is missing, unreadable
-or has another structure raises ``CheckpointError`` with one clear line.
+reads the newest one that restores into the structure of ``like`` (e.g.
+``init_fn(key)``), so a resumed run continues exactly where it stopped; a newer one that
+is unreadable (a save cut short) is skipped with a message naming it. When none restores
+(missing, unreadable, another structure) it raises ``CheckpointError`` with one clear line.
 
 ``save_policy`` writes a lean export: the TrainState with its model replay buffer cut to
 one empty slot (policy, model, normalisers and optimisers stay), enough to collect with
@@ -13,8 +14,14 @@ directory's full checkpoints, or else its policy export.
 """
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import gc
+import logging
+import shutil
+import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import jax
 import orbax.checkpoint as ocp
@@ -72,18 +79,102 @@ def latest_step(directory: str | Path) -> int | None:
         return manager.latest_step()
 
 
-def restore(directory: str | Path, like: Any) -> Any:
-    """The latest checkpoint under ``directory``, with the structure of ``like``."""
+def all_steps(directory: str | Path) -> list[int]:
     path = Path(directory)
-    step = latest_step(path)
-    if step is None:
+    if not path.is_dir():
+        return []
+    with _manager(path) as manager:
+        return sorted(manager.all_steps())
+
+
+def _is_read_leftover(unraisable: Any) -> bool:
+    """A read coroutine orbax left pending when another read failed, or its closed loop."""
+    code = getattr(unraisable.object, "cr_code", None)
+    if code is not None and "orbax" in code.co_filename:
+        return True
+    return isinstance(unraisable.exc_value, RuntimeError) and "Event loop is closed" in str(unraisable.exc_value)
+
+
+@contextlib.contextmanager
+def _quiet_failed_reads() -> Iterator[None]:
+    """When one array of a checkpoint fails to read, orbax's other read coroutines are
+    dropped, and Python prints each as it collects it ('Exception ignored in: <coroutine>',
+    'Event loop is closed'): hundreds of lines. Swallow those (only those) while reading."""
+    previous = sys.unraisablehook
+
+    def hook(unraisable: Any) -> None:
+        if not _is_read_leftover(unraisable):
+            previous(unraisable)
+
+    sys.unraisablehook = hook
+    logger = logging.getLogger("asyncio")
+    level = logger.level
+    logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    except BaseException:
+        gc.collect()  # collect the dropped coroutines while the hook is in place
+        raise
+    finally:
+        logger.setLevel(level)
+        sys.unraisablehook = previous
+
+
+def _first_line(error: BaseException) -> str:
+    text = str(error).strip()
+    return text.splitlines()[0] if text else type(error).__name__
+
+
+def _restore_step(path: Path, step: int, abstract: Any) -> Any:
+    with _quiet_failed_reads(), _manager(path) as manager:
+        return manager.restore(step, args=ocp.args.StandardRestore(abstract))
+
+
+@dataclasses.dataclass
+class Restored:
+    state: Any
+    step: int
+    skipped: list[tuple[int, str]]  # newer steps that did not restore: (step, first error line)
+
+
+def restore_intact(directory: str | Path, like: Any) -> Restored:
+    """The newest checkpoint under ``directory`` that restores into the structure of
+    ``like``, and the newer ones it had to skip; CheckpointError when none restores."""
+    path = Path(directory)
+    steps = all_steps(path)
+    if not steps:
         raise CheckpointError(f"no checkpoint found in {path}")
     abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
-    try:
-        with _manager(path) as manager:
-            return manager.restore(step, args=ocp.args.StandardRestore(abstract))
-    except Exception as error:  # orbax raises several types for mismatches
-        first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        raise CheckpointError(
-            f"checkpoint {path / str(step)} does not match this configuration: {first_line}"
-        ) from None
+    skipped: list[tuple[int, str]] = []
+    for step in reversed(steps):
+        try:
+            return Restored(_restore_step(path, step, abstract), step, skipped)
+        except Exception as error:  # orbax raises several types for unreadable or mismatched data
+            skipped.append((step, _first_line(error)))
+    newest, why = skipped[0]
+    raise CheckpointError(
+        f"no checkpoint in {path} restores (unreadable, or of another configuration); "
+        f"{path / str(newest)}: {why}"
+    )
+
+
+def restore(directory: str | Path, like: Any) -> Any:
+    """The newest intact checkpoint under ``directory``, with the structure of ``like``;
+    says on stdout which newer ones it skipped."""
+    restored = restore_intact(directory, like)
+    for step, why in restored.skipped:
+        print(f"[domcur-jax] checkpoint {Path(directory) / str(step)} is unreadable ({why}); "
+              f"using {Path(directory) / str(restored.step)}")
+    return restored.state
+
+
+def set_aside(directory: str | Path, step: int) -> Path:
+    """Move checkpoint ``step`` out of ``directory`` (into ``<directory>.unreadable/``), so
+    that the step can be saved anew; nothing is deleted."""
+    path = Path(directory)
+    target = path.with_name(path.name + ".unreadable") / str(step)
+    target.parent.mkdir(exist_ok=True)
+    if target.exists():
+        target = target.with_name(f"{step}.{len(list(target.parent.iterdir()))}")
+    shutil.move(str(path / str(step)), str(target))
+    return target

@@ -1,16 +1,29 @@
 """What every command-line tool here shares: bad input is one ``error:`` line on stderr and
-exit code 2, decided before anything is written."""
+exit code 2, decided before anything is written; a long run asked to stop (SIGINT,
+SIGTERM) finishes its current step, saves, says how to continue and exits with 130."""
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
+import os
+import signal
 import sys
+import threading
 from typing import Any, Callable, NoReturn
 
 USAGE_ERROR = 2
+INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a Ctrl-C'd command
+# mujoco.mjx prints these when its optional warp (GPU) backend is not installed.
+WARP_IMPORT_LINES = ("Failed to import warp:", "Failed to import mujoco_warp:")
 
 
 class UsageError(Exception):
     """Bad input found while planning a command (before it writes anything)."""
+
+
+class Stopped(Exception):
+    """A run stopped on request with its state saved; the message says how to continue."""
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -23,14 +36,84 @@ def _one_line(error: BaseException) -> str:
     return " ".join(str(error).split())
 
 
+def import_mjx_quietly() -> None:
+    """Import mujoco.mjx without its two 'Failed to import (mujoco_)warp' lines; anything
+    else it prints still gets through."""
+    if "mujoco.mjx" in sys.modules:
+        return
+    captured = io.StringIO()
+    with contextlib.redirect_stdout(captured):
+        try:
+            import mujoco.mjx  # noqa: F401
+        except ImportError:  # the env that needs it will say so
+            pass
+    for line in captured.getvalue().splitlines(keepends=True):
+        if not line.startswith(WARP_IMPORT_LINES):
+            sys.stdout.write(line)
+
+
+class StopRequest:
+    """The first SIGINT or SIGTERM sets ``requested`` (a loop checks it between steps); a
+    second one exits at once with code 130.
+
+    ``run(fn)`` runs ``fn`` in a worker thread while the main thread waits, because Python
+    runs signal handlers only in the main thread and only between bytecodes: a main thread
+    blocked in a compile or a device call would not see the second Ctrl-C until it ends."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+
+    @property
+    def requested(self) -> bool:
+        return self._event.is_set()
+
+    def _first(self, signum: int, frame: Any) -> None:
+        print(f"\n[domcur-jax] {signal.Signals(signum).name}: stopping after the current iteration "
+              "(again to quit at once, without saving it)", file=sys.stderr, flush=True)
+        self._event.set()
+        for s in self.SIGNALS:
+            signal.signal(s, self._second)
+
+    def _second(self, signum: int, frame: Any) -> None:
+        os._exit(INTERRUPTED)
+
+    def run(self, fn: Callable[[], Any]) -> Any:
+        outcome: dict[str, Any] = {}
+
+        def work() -> None:
+            try:
+                outcome["value"] = fn()
+            except BaseException as error:  # re-raised in the main thread
+                outcome["error"] = error
+
+        previous = {s: signal.signal(s, self._first) for s in self.SIGNALS}
+        try:
+            worker = threading.Thread(target=work, name="run", daemon=True)
+            worker.start()
+            while worker.is_alive():
+                worker.join(0.1)
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+        if "error" in outcome:
+            raise outcome["error"]
+        return outcome.get("value")
+
+
 def run_main(
     parser: argparse.ArgumentParser,
     plan_from_args: Callable[[argparse.Namespace], Any],
-    execute: Callable[[Any], Any],
+    execute: Callable[..., Any],
     argv: list[str] | None = None,
     execute_errors: tuple[type[BaseException], ...] = (),
+    interruptible: bool = False,
 ) -> int:
-    """Parse, plan (``UsageError`` -> exit 2), execute (``execute_errors`` -> exit 2)."""
+    """Parse, plan (``UsageError`` -> exit 2), execute (``execute_errors`` -> exit 2).
+
+    ``interruptible``: ``execute(plan, stop=StopRequest)`` runs under ``StopRequest.run``;
+    when it raises ``Stopped`` its message goes to stderr and the exit code is 130."""
     args = parser.parse_args(argv)
     try:
         plan = plan_from_args(args)
@@ -38,8 +121,15 @@ def run_main(
         print(f"error: {_one_line(error)}", file=sys.stderr)
         return USAGE_ERROR
     try:
-        execute(plan)
+        if interruptible:
+            stop = StopRequest()
+            stop.run(lambda: execute(plan, stop=stop))
+        else:
+            execute(plan)
     except execute_errors as error:
         print(f"error: {_one_line(error)}", file=sys.stderr)
         return USAGE_ERROR
+    except Stopped as stopped:
+        print(f"[domcur-jax] {stopped}", file=sys.stderr)
+        return INTERRUPTED
     return 0

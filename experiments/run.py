@@ -8,8 +8,14 @@ TensorBoard events (tb/), orbax checkpoints of the whole TrainState (checkpoints
 lean policy export (policy/: the final state without the model's replay buffer, what
 ``experiments.evaluate --runs`` needs), summary.json and a figure. ``--seeds`` trains the
 seeds as one vmapped train_step (one compile) into one such run directory per seed
-(``DIR/seed<s>``), with seeds.json and an aggregate summary.json in ``DIR``. Bad input gets
-one ``error:`` line and exit code 2, before anything is written.
+(``DIR/seed<s>``), with seeds.json and an aggregate summary.json in ``DIR``.
+
+``--resume DIR`` continues from the newest intact checkpoint with the settings config.json
+recorded (only ``--iterations`` may change, to extend the run); metrics.jsonl and
+TensorBoard are cut back to that checkpoint, so every iteration is logged once. A finished
+run is left as it is. SIGINT / SIGTERM finish the current iteration, checkpoint it and
+exit with 130 (a second one exits at once). Bad input gets one ``error:`` line and exit
+code 2, before anything is written.
 """
 from __future__ import annotations
 
@@ -29,19 +35,39 @@ KEY_FIGURES = {"spots": "all_spots_fraction", "findbox": "box_touched_fraction",
 SEEDS_FILE = "seeds.json"  # marks a directory of per-seed runs trained together
 
 
+# Defaults of the flags that config.json records; None in the parser, so that --resume can
+# tell a flag given from one left out.
+DEFAULTS = {"method": "domain_curiosity", "preset": "auto", "seed": 0, "eval_episodes": 100,
+            "checkpoint_every": 100}
+
+
+def _help_epilog() -> str:
+    import envs
+    from domcur_jax.train import METHODS
+    from experiments.evaluate import COLLECTORS
+
+    lines = [f"environments: {', '.join(envs.names())}", f"methods: {', '.join(METHODS)}",
+             "collectors of `python -m experiments.evaluate --collectors`:"]
+    lines += [f"  {env}: {', '.join(name for name, _ in rows)}" for env, rows in sorted(COLLECTORS.items())]
+    return "\n".join(lines)
+
+
 def build_parser() -> argparse.ArgumentParser:
+    import envs
     from domcur_jax.train import METHODS
     from experiments.configs.presets import PRESET_NAMES
 
     p = ArgumentParser(
         prog="python -m experiments.run",
         description="Train an exploration policy with domain curiosity (or a baseline) and evaluate it.",
+        epilog=_help_epilog(), formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--env", help="environment name (see envs.names()); required unless --resume")
-    p.add_argument("--method", default="domain_curiosity",
-                   help=f"reward / collector: one of {', '.join(METHODS)} (default: domain_curiosity)")
-    p.add_argument("--preset", default="auto",
-                   help=f"size of the run: one of {', '.join(PRESET_NAMES)}; auto = cpu on a CPU, gpu otherwise")
+    p.add_argument("--env", help=f"environment: one of {', '.join(envs.names())}; required unless --resume")
+    p.add_argument("--method",
+                   help=f"reward / collector: one of {', '.join(METHODS)} (default: {DEFAULTS['method']})")
+    p.add_argument("--preset",
+                   help=f"size of the run: one of {', '.join(PRESET_NAMES)}; auto (the default) = cpu on a CPU, "
+                        "gpu otherwise")
     p.add_argument("--seed", type=int, help="random seed (default 0)")
     p.add_argument("--seeds", type=int, nargs="+", metavar="S",
                    help="several seeds trained together in one vmapped train_step, one run directory each "
@@ -50,9 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", metavar="DIR", help="continue the run (or --seeds directory) in DIR from its latest checkpoint")
     p.add_argument("--iterations", type=int, help="train_step calls (default: the preset's)")
     p.add_argument("--num-envs", type=int, help="parallel episodes per iteration (default: the preset's)")
-    p.add_argument("--eval-episodes", type=int, default=100, help="fresh evaluation episodes (default 100)")
+    p.add_argument("--eval-episodes", type=int, help="fresh evaluation episodes (default 100)")
     p.add_argument("--eval-steps", type=int, help="steps per evaluation episode (default: the training length)")
-    p.add_argument("--checkpoint-every", type=int, default=100,
+    p.add_argument("--checkpoint-every", type=int,
                    help="iterations between full checkpoints (default 100); 0 = none, only the final lean "
                         "policy export (policy/): small enough to copy, enough for experiments.evaluate, "
                         "but the run cannot be resumed")
@@ -77,6 +103,7 @@ class Plan:
     train_config: Any
     env_overrides: dict = dataclasses.field(default_factory=dict)
     seed_group: list[int] | None = None  # the seeds it was trained with, under one vmap
+    finished: bool = False  # resumed with nothing left to do: trained and evaluated
 
 
 @dataclasses.dataclass
@@ -107,7 +134,7 @@ def _is_seeds_dir(path: Path) -> bool:
 def _check_numbers(args: argparse.Namespace) -> None:
     for name in ("iterations", "num_envs", "eval_episodes", "eval_steps"):
         _positive("--" + name.replace("_", "-"), getattr(args, name))
-    if args.checkpoint_every < 0:
+    if args.checkpoint_every is not None and args.checkpoint_every < 0:
         raise UsageError(f"--checkpoint-every must be >= 0, got {args.checkpoint_every}")
     if args.seed is not None and args.seeds is not None:
         raise UsageError("--seed and --seeds exclude each other: one seed with --seed S, several with --seeds S ...")
@@ -131,6 +158,11 @@ def _check_new_out(out: Path, flag: str = "--out") -> None:
         raise UsageError(f"{flag} {out} exists and is not a run directory (nor empty)")
 
 
+def _given(args: argparse.Namespace, name: str) -> Any:
+    value = getattr(args, name)
+    return DEFAULTS.get(name) if value is None else value
+
+
 def plan_from_args(args: argparse.Namespace) -> Plan | SeedsPlan:
     """Validate everything and decide what to do; raises UsageError, writes nothing."""
     _check_numbers(args)
@@ -146,13 +178,13 @@ def _plan_new(args: argparse.Namespace) -> Plan | SeedsPlan:
 
     if not args.env:
         raise UsageError(f"--env is required; allowed: {', '.join(envs.names())}")
-    env_name, method = args.env, args.method
+    env_name, method = args.env, _given(args, "method")
     if env_name not in envs.names():
         raise UsageError(f"unknown environment {env_name!r}; allowed: {', '.join(envs.names())}")
     if method not in METHODS:
         raise UsageError(f"unknown method {method!r}; allowed: {', '.join(METHODS)}")
     try:
-        preset = presets.get(env_name, args.preset)
+        preset = presets.get(env_name, _given(args, "preset"))
         train_config = dataclasses.replace(preset.train, method=method,
                                            num_envs=args.num_envs or preset.train.num_envs)
     except (TypeError, ValueError) as error:
@@ -163,13 +195,14 @@ def _plan_new(args: argparse.Namespace) -> Plan | SeedsPlan:
     def run_plan(seed: int, out: Path, seed_group: list[int] | None = None) -> Plan:
         return Plan(
             env_name=env_name, preset_name=preset.name, description=preset.description, method=method,
-            seed=seed, iterations=args.iterations or preset.iterations, eval_episodes=args.eval_episodes,
-            eval_steps=args.eval_steps, checkpoint_every=args.checkpoint_every, out=out, resume=False,
+            seed=seed, iterations=args.iterations or preset.iterations,
+            eval_episodes=_given(args, "eval_episodes"), eval_steps=args.eval_steps,
+            checkpoint_every=_given(args, "checkpoint_every"), out=out, resume=False,
             train_config=train_config, env_overrides=dict(preset.env_overrides), seed_group=seed_group,
         )
 
     if args.seeds is None:
-        seed = args.seed or 0
+        seed = _given(args, "seed")
         out = Path(args.out) if args.out else Path("runs") / f"{env_name}-{method}-seed{seed}-{stamp}"
         _check_new_out(out)
         return run_plan(seed, out)
@@ -179,36 +212,107 @@ def _plan_new(args: argparse.Namespace) -> Plan | SeedsPlan:
     return SeedsPlan(out, [run_plan(s, out / f"seed{s}", list(args.seeds)) for s in args.seeds])
 
 
+def _read_json(path: Path, what: str) -> dict:
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError) as error:
+        raise UsageError(f"--resume: unreadable {what} {path} ({type(error).__name__}: {error})") from None
+    if not isinstance(record, dict):
+        raise UsageError(f"--resume: {what} {path} is not a JSON object")
+    return record
+
+
 def _saved_run(out: Path) -> Plan:
     """The plan recorded in a run directory's config.json, to continue it."""
     from experiments.configs import presets
+    from experiments.evaluate import train_config_from_record
 
-    saved = json.loads((out / "config.json").read_text())
-    preset = presets.get(saved["env"], saved["preset"])
-    train_config = dataclasses.replace(preset.train, method=saved["method"], num_envs=saved["train"]["num_envs"])
-    return Plan(
-        env_name=saved["env"], preset_name=preset.name, description=preset.description, method=saved["method"],
-        seed=saved["seed"], iterations=saved["iterations"], eval_episodes=saved.get("eval_episodes", 100),
-        eval_steps=saved.get("eval_steps"), checkpoint_every=saved.get("checkpoint_every", 100), out=out,
-        resume=True, train_config=train_config, env_overrides=dict(preset.env_overrides),
-        seed_group=saved.get("seed_group"),
-    )
+    saved = _read_json(out / "config.json", "config.json")
+    try:
+        preset = presets.get(saved["env"], saved["preset"])
+        return Plan(
+            env_name=saved["env"], preset_name=preset.name, description=preset.description,
+            method=saved["method"], seed=int(saved["seed"]), iterations=int(saved["iterations"]),
+            # runs recorded before these settings were: the defaults they ran with
+            eval_episodes=saved.get("eval_episodes", DEFAULTS["eval_episodes"]),
+            eval_steps=saved.get("eval_steps"),
+            checkpoint_every=saved.get("checkpoint_every", DEFAULTS["checkpoint_every"]),
+            out=out, resume=True, train_config=train_config_from_record(saved["train"]),
+            env_overrides=dict(saved.get("env_overrides", {})), seed_group=saved.get("seed_group"),
+        )
+    except (KeyError, TypeError, ValueError) as error:
+        raise UsageError(f"--resume: config.json {out / 'config.json'} does not describe a run of this "
+                         f"version ({type(error).__name__}: {error})") from None
+
+
+def _check_resume_flags(args: argparse.Namespace, runs: list[Plan], is_batch: bool) -> None:
+    """Flags that would change a recorded setting are refused: a resumed run is the same run."""
+    from experiments.configs import presets
+
+    run = runs[0]
+    recorded = {
+        "env": run.env_name, "method": run.method, "num_envs": run.train_config.num_envs,
+        "eval_episodes": run.eval_episodes, "eval_steps": run.eval_steps,
+        "checkpoint_every": run.checkpoint_every,
+        "seeds" if is_batch else "seed": [r.seed for r in runs] if is_batch else run.seed,
+    }
+    if args.preset is not None:
+        try:
+            given = presets.get(run.env_name, args.preset).name
+        except ValueError as error:
+            raise UsageError(str(error)) from None
+        if given != run.preset_name:
+            raise UsageError(f"--resume {args.resume}: --preset {args.preset} ({given}) conflicts with the run's "
+                             f"preset {run.preset_name} (config.json); only --iterations may change")
+    for name, value in recorded.items():
+        given = getattr(args, name, None)
+        if given is not None and given != value:
+            flag = "--" + name.replace("_", "-")
+            shown = " ".join(map(str, given)) if isinstance(given, list) else given
+            raise UsageError(f"--resume {args.resume}: {flag} {shown} conflicts with the run's {value} "
+                             f"(config.json); only --iterations may change")
+    if args.seed is not None and is_batch or args.seeds is not None and not is_batch:
+        raise UsageError(f"--resume {args.resume}: {'--seed' if is_batch else '--seeds'} does not fit a "
+                         f"{'--seeds' if is_batch else 'single-seed'} run; only --iterations may change")
+    if args.iterations is not None and args.iterations < run.iterations:
+        raise UsageError(f"--resume {args.resume}: --iterations {args.iterations} is below the run's "
+                         f"{run.iterations}; a resume can only extend a run")
+
+
+def _is_finished(run: Plan) -> bool:
+    """Trained to ``run.iterations`` and evaluated: summary.json says so."""
+    path = run.out / "summary.json"
+    try:
+        return path.is_file() and json.loads(path.read_text()).get("iterations") == run.iterations
+    except ValueError:
+        return False
 
 
 def _plan_resume(args: argparse.Namespace) -> Plan | SeedsPlan:
+    from domcur_jax import checkpoint
+
     if args.out:
         raise UsageError("--resume DIR continues DIR; do not combine it with --out")
     out = Path(args.resume)
-    if _is_seeds_dir(out):
-        seeds = json.loads((out / SEEDS_FILE).read_text())["seeds"]
+    is_batch = _is_seeds_dir(out)
+    if is_batch:
+        seeds = _read_json(out / SEEDS_FILE, SEEDS_FILE).get("seeds")
+        if not isinstance(seeds, list) or not seeds:
+            raise UsageError(f"--resume: {out / SEEDS_FILE} lists no seeds")
         runs = [_saved_run(out / f"seed{s}") for s in seeds]
     elif _is_run_dir(out):
         runs = [_saved_run(out)]
     else:
         raise UsageError(f"--resume {out}: not a run directory (no config.json)")
+    _check_resume_flags(args, runs, is_batch)
     for run in runs:
         run.iterations = args.iterations or run.iterations
-    return SeedsPlan(out, runs) if _is_seeds_dir(out) else runs[0]
+        run.finished = _is_finished(run)
+        if not run.finished and checkpoint.latest_step(run.out / "checkpoints") is None:
+            why = "it was run with --checkpoint-every 0" if run.checkpoint_every == 0 else "none was written"
+            raise UsageError(f"--resume {out}: no full checkpoint in {run.out / 'checkpoints'} ({why}); "
+                             "it cannot be continued")
+    return SeedsPlan(out, runs) if is_batch else runs[0]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -296,29 +400,75 @@ class Trainer:
 # --- one run directory's files -----------------------------------------------------------------
 
 
+def _write_atomically(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def truncate_metrics(path: Path, iteration: int) -> float:
+    """Keep the lines of iterations 1..``iteration`` in metrics.jsonl (dropping a line cut
+    short by a kill); returns the kept last line's wall_s, the training time so far."""
+    if not path.is_file():
+        return 0.0
+    kept, wall_s = [], 0.0
+    for line in path.read_text().splitlines():
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue
+        if record.get("iteration", iteration + 1) <= iteration:
+            kept.append(line)
+            wall_s = record.get("wall_s", wall_s)
+    _write_atomically(path, "".join(line + "\n" for line in kept))
+    return wall_s
+
+
+def _keep_earlier_results(out: Path, names: Sequence[str]) -> None:
+    """Before an extended run writes new results, rename the earlier ones
+    (summary.json -> summary.iteration<N>.json, the figure alike): nothing is overwritten."""
+    summary = out / "summary.json"
+    if not summary.is_file():
+        return
+    iterations = json.loads(summary.read_text()).get("iterations", "earlier")
+    for name in names:
+        path = out / name
+        if path.is_file():
+            path.replace(path.with_name(f"{path.stem}.iteration{iterations}{path.suffix}"))
+
+
 class RunFiles:
     """The files one run directory accumulates while training: metrics.jsonl, TensorBoard
-    events, full checkpoints (every ``checkpoint_every`` iterations) and the policy export."""
+    events, full checkpoints (every ``checkpoint_every`` iterations) and the policy export.
+    Resumed at iteration ``start``, the logs are cut back to it first (TensorBoard through
+    purge_step), so every iteration is logged once, and wall_s goes on from the kept time."""
 
-    def __init__(self, plan: Plan, steps_per_iteration: int):
+    def __init__(self, plan: Plan, steps_per_iteration: int, start: int):
         from tensorboardX import SummaryWriter
 
         self.plan = plan
         self.steps_per_iteration = steps_per_iteration
-        self.log = open(plan.out / "metrics.jsonl", "a")
-        self.writer = SummaryWriter(str(plan.out / "tb"))
-        self.metrics: dict[str, float] = {}
+        metrics_path = plan.out / "metrics.jsonl"
+        self.wall_offset = truncate_metrics(metrics_path, start) if plan.resume else 0.0
+        self.log = open(metrics_path, "a")
+        self.writer = SummaryWriter(str(plan.out / "tb"), purge_step=start + 1 if plan.resume else None)
+        self.metrics: dict[str, float] = self._last_metrics(metrics_path)
+
+    @staticmethod
+    def _last_metrics(path: Path) -> dict:
+        lines = path.read_text().splitlines() if path.is_file() else []
+        return json.loads(lines[-1]) if lines else {}
 
     @property
     def checkpoints(self) -> Path:
         return self.plan.out / "checkpoints"
 
-    def record(self, iteration: int, raw: dict, wall_s: float) -> None:
+    def record(self, iteration: int, raw: dict, segment_s: float) -> None:
         """Log the metrics of completed iteration ``iteration`` (1-based)."""
         metrics = {k: float(v) for k, v in raw.items()}
         metrics["iteration"] = iteration
         metrics["env_steps"] = iteration * self.steps_per_iteration
-        metrics["wall_s"] = wall_s
+        metrics["wall_s"] = self.wall_offset + segment_s
         self.log.write(json.dumps(metrics) + "\n")
         self.log.flush()
         for key, value in metrics.items():
@@ -350,9 +500,23 @@ class RunFiles:
         self.log.close()
 
 
+def _restore(plan: Plan, fresh: Any) -> Any:
+    """The run's newest intact checkpoint; newer unreadable ones are named and set aside
+    (moved, not deleted) so that their iterations can be saved anew."""
+    from domcur_jax import checkpoint
+
+    directory = plan.out / "checkpoints"
+    restored = checkpoint.restore_intact(directory, fresh)
+    for step, why in restored.skipped:
+        moved = checkpoint.set_aside(directory, step)
+        print(f"[domcur-jax] checkpoint {directory / str(step)} is unreadable ({why}); moved it to {moved} "
+              f"and continue from {directory / str(restored.step)}")
+    return restored.state
+
+
 def _start_state(plan: Plan, fresh: Any, warm_start: WarmStart | None) -> Any:
     """The state a run starts from: its checkpoint (resume), a warm start, or ``fresh``;
-    writes config.json for a new run."""
+    writes config.json for a new run (and the extended length for a resumed one)."""
     import jax
     import jax.numpy as jnp
 
@@ -360,7 +524,11 @@ def _start_state(plan: Plan, fresh: Any, warm_start: WarmStart | None) -> Any:
 
     plan.out.mkdir(parents=True, exist_ok=True)
     if plan.resume:
-        return checkpoint.restore(plan.out / "checkpoints", fresh)
+        record = json.loads((plan.out / "config.json").read_text())
+        if record["iterations"] != plan.iterations:
+            record["iterations"] = plan.iterations
+            _write_atomically(plan.out / "config.json", json.dumps(record, indent=2))
+        return _restore(plan, fresh)
     record = _config_record(plan)
     ts = fresh
     if warm_start is not None:
@@ -370,6 +538,14 @@ def _start_state(plan: Plan, fresh: Any, warm_start: WarmStart | None) -> Any:
         checkpoint.save(plan.out / "checkpoints", ts)  # so that --resume works before the first periodic save
     (plan.out / "config.json").write_text(json.dumps(record, indent=2))
     return ts
+
+
+def _warmup_warning(plan: Plan) -> str | None:
+    warmup = plan.train_config.model_warmup
+    if plan.iterations > warmup or plan.train_config.method == "random":
+        return None
+    return (f"the policy never left the model-only warm-up ({plan.iterations} iterations <= model_warmup "
+            f"{warmup}): the evaluation shows the untrained initial policy")
 
 
 def _evaluate(plan: Plan, env: Any, collect: Callable, ts: Any, files: RunFiles, train_seconds: float) -> dict:
@@ -389,8 +565,12 @@ def _evaluate(plan: Plan, env: Any, collect: Callable, ts: Any, files: RunFiles,
         "final_metrics": files.metrics,
         "eval_mean_r_cur_per_step": float(np.mean(np.asarray(rollout.eps_pre - rollout.eps_post))),
     }
+    warning = _warmup_warning(plan)
+    if warning:
+        summary["warning"] = warning
     summary.update(SUMMARIES[plan.env_name](env, rollout))
     figure_name, draw = plots.RUN_FIGURES[plan.env_name]
+    _keep_earlier_results(plan.out, [figure_name, "summary.json"])
     draw(env, rollout, plan.out / figure_name, title=f"{plan.env_name}: {plan.method} (5 evaluation episodes)")
     (plan.out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
@@ -401,41 +581,103 @@ def seeds_summary(env_name: str, summaries: list[dict]) -> dict:
     key = KEY_FIGURES[env_name]
     values = {str(s["seed"]): s[key] for s in summaries}
     first = summaries[0]
-    return {
+    aggregate = {
         "env": env_name, "method": first["method"], "preset": first["preset"], "iterations": first["iterations"],
         "seeds": [s["seed"] for s in summaries], "runs": [f"seed{s['seed']}" for s in summaries],
         "key_figure": key, "per_seed": values,
         "mean": sum(values.values()) / len(values), "min": min(values.values()),
-        "train_seconds": first["train_seconds"],
+        "train_seconds": max(s["train_seconds"] for s in summaries),
     }
+    if "warning" in first:
+        aggregate["warning"] = first["warning"]
+    return aggregate
+
+
+def _stop_message(plan: Plan | SeedsPlan, iteration: int, iterations: int) -> str:
+    runs = plan.runs if isinstance(plan, SeedsPlan) else [plan]
+    if runs[0].checkpoint_every == 0:
+        return (f"stopped at iteration {iteration} of {iterations}; the run keeps no full checkpoints "
+                f"(--checkpoint-every 0), so it cannot be continued")
+    return f"stopped at iteration {iteration} of {iterations}; continue with: python -m experiments.run --resume {plan.out}"
+
+
+def _train(trainer: Trainer, ts: Any, files: list[RunFiles], start: int, iterations: int,
+           on_state: Callable[[Any], None] | None, stop: Any) -> tuple[Any, int]:
+    """Iterations start+1..iterations, logged and checkpointed per run; returns the state
+    and the last iteration done (< iterations when ``stop`` was requested: then every run
+    was checkpointed there)."""
+    import jax
+    from tqdm import tqdm
+
+    t0 = time.time()
+    if start < iterations:
+        print("[domcur-jax] compiling train_step (first call)...", flush=True)
+    with tqdm(total=iterations, initial=start, desc="train", dynamic_ncols=True) as bar:
+        for iteration in range(start + 1, iterations + 1):
+            ts, raw = trainer.step(ts)
+            if on_state is not None:
+                on_state(ts)
+            raw = jax.device_get(raw)
+            states = trainer.split(ts, len(files))
+            for f, m, s in zip(files, trainer.split(raw, len(files)), states):
+                f.record(iteration, m, time.time() - t0)
+                f.periodic_checkpoint(s, iteration)
+            bar.set_postfix(model_loss=f"{files[0].metrics['model_loss']:.3f}",
+                            r_cur=f"{files[0].metrics['r_cur']:.4f}",
+                            ret=f"{files[0].metrics['episode_return']:.3g}")
+            bar.update(1)
+            if stop is not None and stop.requested and iteration < iterations:
+                for f, s in zip(files, states):
+                    f.save(s)
+                    f.close()
+                return ts, iteration
+    return ts, iterations
+
+
+def _nothing_to_do(plan: Plan | SeedsPlan) -> dict:
+    """A finished run resumed without more iterations: say so, touch no file (but write a
+    --seeds directory's aggregate if a stop before it left it out)."""
+    iterations = (plan.runs[0] if isinstance(plan, SeedsPlan) else plan).iterations
+    path = plan.out / "summary.json"
+    if isinstance(plan, SeedsPlan) and not path.is_file():
+        summaries = [json.loads((r.out / "summary.json").read_text()) for r in plan.runs]
+        path.write_text(json.dumps(seeds_summary(plan.runs[0].env_name, summaries), indent=2))
+        print(f"[domcur-jax] wrote the missing aggregate {path}")
+    print(f"[domcur-jax] {plan.out}: finished ({iterations} iterations, evaluated); nothing to do. "
+          f"To train longer: python -m experiments.run --resume {plan.out} --iterations N (N > {iterations})")
+    return json.loads(path.read_text())
 
 
 def execute(plan: Plan | SeedsPlan, warm_start: WarmStart | None = None,
-            on_state: Callable[[Any], None] | None = None) -> dict:
+            on_state: Callable[[Any], None] | None = None, stop: Any = None) -> dict:
     """Train, checkpoint, evaluate; returns the summary (also written to summary.json; for
     several seeds the aggregate, in the parent directory).
 
     ``warm_start`` replaces the fresh initial state (one new run only); ``on_state(ts)``
     sees the state after every train_step (it is donated to the next one: copy what you
-    keep)."""
+    keep). When ``stop.requested`` turns true (experiments.cli.StopRequest) the run
+    checkpoints after the current iteration and raises ``Stopped``."""
     import jax
 
     import envs
     from domcur_jax import compilation_cache
     from domcur_jax.train import buffer_capacity, make_collect, make_train
-    from tqdm import tqdm
+    from experiments.cli import Stopped
 
     runs = plan.runs if isinstance(plan, SeedsPlan) else [plan]
     is_batch = isinstance(plan, SeedsPlan)
     if warm_start is not None and (is_batch or plan.resume):
         raise ValueError("warm_start is for one new run")
+    if all(r.finished for r in runs):
+        return _nothing_to_do(plan)
     first = runs[0]
     compilation_cache.enable()
     env = envs.make(first.env_name, **first.env_overrides)
     config = first.train_config
-    seeds_text = f"seeds={' '.join(str(r.seed) for r in runs)}" if is_batch else f"seed={first.seed}"
+    seeds_text = f"seeds {' '.join(str(r.seed) for r in runs)}" if is_batch else f"seed {first.seed}"
     print(f"[domcur-jax] env={first.env_name} method={first.method} preset={first.preset_name} "
-          f"({first.description}) iterations={first.iterations} backend={jax.default_backend()} {seeds_text}")
+          f"backend={jax.default_backend()} {seeds_text}: {config.num_envs} parallel episodes x "
+          f"{first.iterations} iterations (model-only warm-up: the first {config.model_warmup})")
     capacity, message = buffer_capacity(env, config)
     if message:
         print(f"[domcur-jax] {message}")
@@ -445,39 +687,38 @@ def execute(plan: Plan | SeedsPlan, warm_start: WarmStart | None = None,
     if is_batch:
         plan.out.mkdir(parents=True, exist_ok=True)
         (plan.out / SEEDS_FILE).write_text(json.dumps({"seeds": plan.seeds}, indent=2))
-    ts = trainer.join([_start_state(r, f, warm_start) for r, f in zip(runs, fresh)])
-    start = int(trainer.split(ts, len(runs))[0].iteration)
-    steps_per_iteration = config.num_envs * env.episode_length
-    files = [RunFiles(r, steps_per_iteration) for r in runs]
-    t0 = time.time()
-    with tqdm(total=first.iterations, initial=start, desc="train", dynamic_ncols=True) as bar:
-        for iteration in range(start + 1, first.iterations + 1):
-            ts, raw = trainer.step(ts)
-            if on_state is not None:
-                on_state(ts)
-            raw = jax.device_get(raw)
-            states = trainer.split(ts, len(runs))
-            for f, m, s in zip(files, trainer.split(raw, len(runs)), states):
-                f.record(iteration, m, time.time() - t0)
-                f.periodic_checkpoint(s, iteration)
-            bar.set_postfix(model_loss=f"{files[0].metrics['model_loss']:.3f}",
-                            r_cur=f"{files[0].metrics['r_cur']:.4f}",
-                            ret=f"{files[0].metrics['episode_return']:.3g}")
-            bar.update(1)
+    starts = [_start_state(r, f, warm_start) for r, f in zip(runs, fresh)]
+    begun = {int(s.iteration) for s in starts}
+    if len(begun) > 1:
+        raise UsageError(f"--resume {plan.out}: the seeds' checkpoints are at different iterations "
+                         f"({', '.join(f'seed {r.seed}: {int(s.iteration)}' for r, s in zip(runs, starts))}); "
+                         "resume the seed directories one by one")
+    start = begun.pop()
+    if first.resume:
+        print(f"[domcur-jax] resuming at iteration {start} of {first.iterations}")
+    files = [RunFiles(r, config.num_envs * env.episode_length, start) for r in runs]
+    segment_start = time.time()
+    ts, done = _train(trainer, trainer.join(starts), files, start, first.iterations, on_state, stop)
+    if done < first.iterations:
+        raise Stopped(_stop_message(plan, done, first.iterations))
     states = trainer.split(ts, len(runs))
     for f, s in zip(files, states):
         f.finish(s)
-    train_seconds = time.time() - t0
+    segment_s = time.time() - segment_start
 
     eval_env = env.replace(episode_length=first.eval_steps) if first.eval_steps else env
     collect = jax.jit(make_collect(eval_env, config, first.eval_episodes))
-    summaries = [_evaluate(r, eval_env, collect, s, f, train_seconds) for r, s, f in zip(runs, states, files)]
+    summaries = [_evaluate(r, eval_env, collect, s, f, f.wall_offset + segment_s)
+                 for r, s, f in zip(runs, states, files)]
     for summary in summaries:
         print(json.dumps({k: v for k, v in summary.items() if k != "final_metrics"}, indent=2))
+        if "warning" in summary:
+            print(f"[domcur-jax] warning: {summary['warning']}")
     if not is_batch:
         print(f"[domcur-jax] run directory: {first.out}")
         return summaries[0]
     aggregate = seeds_summary(first.env_name, summaries)
+    _keep_earlier_results(plan.out, ["summary.json"])
     (plan.out / "summary.json").write_text(json.dumps(aggregate, indent=2))
     print(json.dumps(aggregate, indent=2))
     print(f"[domcur-jax] run directories: {', '.join(str(r.out) for r in runs)}; aggregate: {plan.out / 'summary.json'}")
@@ -486,8 +727,11 @@ def execute(plan: Plan | SeedsPlan, warm_start: WarmStart | None = None,
 
 def main(argv: list[str] | None = None) -> int:
     from domcur_jax.checkpoint import CheckpointError  # a mismatched checkpoint: one clear line
+    from experiments.cli import import_mjx_quietly
 
-    return run_main(build_parser(), plan_from_args, execute, argv, execute_errors=(CheckpointError,))
+    import_mjx_quietly()
+    return run_main(build_parser(), plan_from_args, execute, argv, interruptible=True,
+                    execute_errors=(CheckpointError, UsageError))
 
 
 if __name__ == "__main__":

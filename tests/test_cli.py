@@ -68,8 +68,11 @@ def test_help_explains_every_option(capsys):
     assert exit_.value.code == 0
     text = capsys.readouterr().out
     for option in ("--env", "--method", "--preset", "--seed", "--out", "--resume", "--iterations",
-                   "--num-envs", "--eval-episodes", "--eval-steps", "--checkpoint-every"):
+                   "--num-envs", "--eval-episodes", "--eval-steps", "--checkpoint-every", "--seeds"):
         assert option in text
+    assert "environments: fetchslide, findbox, spots" in text
+    assert "methods: domain_curiosity, curiosity, random, task" in text
+    assert "findbox: random, random_reach, curiosity, domain_curiosity, box_reach" in text  # collectors
 
 
 def _final_state(directory, subdir="checkpoints"):
