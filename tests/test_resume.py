@@ -195,7 +195,8 @@ def test_truncated_newest_checkpoint_falls_back_to_the_previous(tmp_path, capsys
     assert code == 0, err
     assert f"checkpoint {newest} is unreadable" in out and f"continue from {out_dir / 'checkpoints' / '2'}" in out
     assert "Event loop is closed" not in out + err
-    assert iterations(out_dir) == [1, 2, 3, 4]
+    assert iterations(out_dir) == [1, 2, 3, 4]  # iteration 3 logged before the fallback and redone: once
+    assert tensorboard_steps(out_dir) == [1, 2, 3, 4]
     redone = json.loads((out_dir / "metrics.jsonl").read_text().splitlines()[2])
     first = json.loads(original[2])
     assert {k: v for k, v in redone.items() if k != "wall_s"} == {k: v for k, v in first.items() if k != "wall_s"}
