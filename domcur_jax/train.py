@@ -34,8 +34,6 @@ clip(u, -1, 1), the action that was applied (docs/tuning.md#findbox says why it 
 """
 from __future__ import annotations
 
-import dataclasses
-import functools
 import math
 from typing import Any, Callable
 
@@ -45,123 +43,18 @@ import numpy as np
 import optax
 from flax import struct
 
-from domcur_jax import batching, bkf, ppo, rewards
-from domcur_jax.bkf import MODEL_CONTEXTS, ModelConfig
-from domcur_jax.heads import PREDICTION_HEADS
+from domcur_jax import bkf, ppo, rewards
 from domcur_jax.buffer import EpisodeBuffer, device_memory_bytes, episode_bytes, fit_capacity
-from domcur_jax.noise import coloured_normal
+from domcur_jax.collect import Rollout, finite_episodes, make_collect, mask_nonfinite
+from domcur_jax.config import (METHODS, MODEL_CONTEXTS, POLICY_INPUTS, PREDICTION_HEADS, ModelConfig, TrainConfig,
+                               make_model, policy_input_size)
 from domcur_jax.normalizer import RunningStats
 
-METHODS = tuple(rewards.METHODS)
-POLICY_INPUTS = ("state", "state_belief")
-
-
-@dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    method: str = "domain_curiosity"
-    num_envs: int = 256
-    ppo: ppo.PPOConfig = ppo.PPOConfig()
-    model: ModelConfig = ModelConfig()
-    curiosity_lambda: float = 1e4  # lambda of the domain-curiosity / curiosity term
-    control_cost_coef: float = 1e-3  # c
-    contact_cost_coef: float = 1.0  # c_f
-    model_warmup: int = 20  # iterations with only model updates (no policy or value update)
-    clip_ramp: int = 50  # iterations over which the clip goes from 0 to ppo.clip
-    model_epochs: int = 4
-    # Passes per iteration during the model-only warm-up (None: model_epochs). The warm-up
-    # has no PPO cost, so extra passes there are cheap, and the model starts the policy
-    # phase having learned more from the random-walk data.
-    model_warmup_epochs: int | None = None
-    # Fraction of each iteration's episode pairs that act with the random collector's
-    # Gaussian actions (random_action_std) instead of the policy. Those episodes go into
-    # the model buffer only: no PPO update, no policy statistics, no reported return. So
-    # the model keeps seeing every region the policy has stopped visiting (on spots an
-    # abandoned spot's r_cur turned negative as the model forgot it). 0 (the default) is
-    # Algorithm 1 exactly; anything else departs from it.
-    model_random_fraction: float = 0.0
-    buffer_episodes: int = 25_000
-    random_action_std: float = 10.0  # the random collector's sigma, in env action units
-    policy_input: str = "state"
-    env_batching: str = "auto"
-    env_batching_chunk: int = 8
-    reward_normalization: bool = True
-
-    def __post_init__(self) -> None:
-        rewards.method(self.method)  # an unknown method raises ValueError
-        if self.model.context not in MODEL_CONTEXTS:
-            raise ValueError(
-                f"unknown model.context {self.model.context!r}; allowed: {', '.join(MODEL_CONTEXTS)}"
-            )
-        if self.model.prediction not in PREDICTION_HEADS:
-            raise ValueError(
-                f"unknown model.prediction {self.model.prediction!r}; allowed: {', '.join(PREDICTION_HEADS)}"
-            )
-        if self.policy_input not in POLICY_INPUTS:
-            raise ValueError(
-                f"unknown policy_input {self.policy_input!r}; allowed: {', '.join(POLICY_INPUTS)}"
-            )
-        if self.env_batching not in batching.BATCHING_MODES:
-            raise ValueError(
-                f"unknown env_batching {self.env_batching!r}; allowed: {', '.join(batching.BATCHING_MODES)}"
-            )
-        positive = {
-            "num_envs": self.num_envs,
-            "model_epochs": self.model_epochs,
-            "buffer_episodes": self.buffer_episodes,
-            "env_batching_chunk": self.env_batching_chunk,
-            "ppo.epochs": self.ppo.epochs,
-            "ppo.minibatches": self.ppo.minibatches,
-            "model.latent_size": self.model.latent_size,
-            "model.batch_pairs": self.model.batch_pairs,
-            "model.num_beliefs": self.model.num_beliefs,
-            "model.num_targets": self.model.num_targets,
-        }
-        for name, value in positive.items():
-            if not isinstance(value, int) or value <= 0:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        optional_positive = {
-            "model_warmup_epochs": self.model_warmup_epochs,
-            "model.causal_window": self.model.causal_window,
-        }
-        for name, value in optional_positive.items():
-            if value is not None and (not isinstance(value, int) or value <= 0):
-                raise ValueError(f"{name} must be a positive integer or None, got {value!r}")
-        for name, value in {"model_warmup": self.model_warmup, "clip_ramp": self.clip_ramp}.items():
-            if not isinstance(value, int) or value < 0:
-                raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
-        if not 0.0 <= self.model_random_fraction < 1.0:
-            raise ValueError(
-                f"model_random_fraction must be in [0, 1), got {self.model_random_fraction!r}"
-            )
-        if self.method != "random" and self.model_random_pairs >= self.num_envs // 2:
-            raise ValueError(
-                f"model_random_fraction {self.model_random_fraction} leaves no episode pair to the policy "
-                f"at num_envs={self.num_envs}"
-            )
-        if self.random_action_std <= 0:
-            raise ValueError(f"random_action_std must be > 0, got {self.random_action_std!r}")
-        if not self.ppo.noise_exponent >= 0:  # also rejects NaN
-            raise ValueError(
-                f"ppo.noise_exponent must be >= 0 (0: white noise), got {self.ppo.noise_exponent!r}"
-            )
-        if self.num_envs % 2:
-            raise ValueError(
-                f"num_envs must be even (episodes come in pairs sharing xi), got {self.num_envs}"
-            )
-        if self.buffer_episodes < self.num_envs:
-            raise ValueError(
-                f"buffer_episodes ({self.buffer_episodes}) must be >= num_envs ({self.num_envs})"
-            )
-
-    @property
-    def model_random_pairs(self) -> int:
-        """Episode pairs per iteration that the random collector plays for the model."""
-        return round(self.model_random_fraction * self.num_envs / 2)
-
-    def clip_at(self, iteration: jax.Array) -> jax.Array:
-        """PPO clip coefficient: 0 during the warm-up, then a linear ramp to ppo.clip."""
-        progress = (iteration - self.model_warmup + 1) / max(self.clip_ramp, 1)
-        return self.ppo.clip * jnp.clip(progress, 0.0, 1.0)
+__all__ = [
+    "METHODS", "MODEL_CONTEXTS", "POLICY_INPUTS", "PREDICTION_HEADS", "ModelConfig", "Rollout", "TrainConfig",
+    "TrainState", "buffer_capacity", "finite_episodes", "make_collect", "make_model", "make_model_update",
+    "make_train", "mask_nonfinite", "policy_input_size",
+]
 
 
 @struct.dataclass
@@ -178,40 +71,6 @@ class TrainState:
     nonfinite_episodes: jax.Array  # () int32, episodes masked out so far
 
 
-@struct.dataclass
-class Rollout:
-    """One batch of episodes, time-major (T, B, ...) except where noted."""
-
-    obs: jax.Array  # (T+1, B, obs_size)
-    policy_inputs: jax.Array  # (T, B, input_size)
-    actions: jax.Array  # (T, B, action_size) applied env actions a = limit * clip(u, -1, 1)
-    unit_actions: jax.Array  # (T, B, action_size) sampled u, a = action_limit * u
-    log_probs: jax.Array  # (T, B)
-    eps_pre: jax.Array  # (T, B)
-    eps_post: jax.Array  # (T, B)
-    task_reward: jax.Array  # (T, B) the env's own reward (state.reward)
-    info: dict  # the env's per-step info scalars, each (T, B): control_cost, contact_cost, ...
-    done: jax.Array  # (T, B)
-    xi: jax.Array  # (B, xi_size)
-
-    @property
-    def control_cost(self) -> jax.Array:
-        return self.info["control_cost"]
-
-    @property
-    def contact_cost(self) -> jax.Array:
-        return self.info["contact_cost"]
-
-
-def make_model(env: Any, config: TrainConfig) -> bkf.BKF:
-    return bkf.BKF.from_config(env.obs_size, env.action_size, config.model)
-
-
-def policy_input_size(env: Any, config: TrainConfig) -> int:
-    extra = 2 * config.model.latent_size if config.policy_input == "state_belief" else 0
-    return env.obs_size + extra
-
-
 def buffer_capacity(env: Any, config: TrainConfig) -> tuple[int, str | None]:
     """Episodes the model buffer holds on this device, and a message if sized down."""
     per_episode = episode_bytes(env.episode_length, env.obs_size, env.action_size)
@@ -222,127 +81,6 @@ def buffer_capacity(env: Any, config: TrainConfig) -> tuple[int, str | None]:
             f"num_envs={config.num_envs}; lower num_envs"
         )
     return capacity, message
-
-
-def make_collect(
-    env: Any, config: TrainConfig, num_envs: int | None = None
-) -> Callable[..., Rollout]:
-    """``collect(ts, key[, xi, random_envs]) -> Rollout``: Algorithm 1, lines 4-15.
-
-    Used by ``train_step`` and, with another ``env`` (e.g. longer episodes) or
-    ``num_envs``, to evaluate a trained policy the same way it was trained.
-    ``random_envs`` ((num_envs,) bool, default none) marks episodes that take the random
-    collector's actions instead of the policy's (``TrainConfig.model_random_fraction``).
-    """
-    num_envs = config.num_envs if num_envs is None else num_envs
-    method = rewards.method(config.method)
-    model = make_model(env, config)
-    mode = batching.resolve(config.env_batching, env)
-    env_reset = batching.batched(env.reset, mode, config.env_batching_chunk)
-    env_step = batching.batched(env.step, mode, config.env_batching_chunk)
-    sample_domain = jax.vmap(env.sample_domain)
-    batched_observe = jax.vmap(model.observe, in_axes=(None, 0, 0, 0, 0))
-
-    def policy_inputs(ts: TrainState, obs: jax.Array, belief: bkf.Belief) -> jax.Array:
-        x = jnp.clip(ts.obs_stats.normalize(obs), -10.0, 10.0)
-        if config.policy_input == "state_belief":
-            x = jnp.concatenate([x, belief.mean, jnp.log(belief.var)], axis=-1)
-        return x
-
-    def random_actions(step_key: jax.Array) -> jax.Array:
-        scale = config.random_action_std / env.action_limit
-        return scale * jax.random.normal(step_key, (num_envs, env.action_size))
-
-    def collect(
-        ts: TrainState, key: jax.Array, xi: jax.Array | None = None, random_envs: jax.Array | None = None
-    ) -> Rollout:
-        k_xi, k_reset, k_act = jax.random.split(key, 3)
-        if xi is None:
-            xi = sample_domain(jax.random.split(k_xi, num_envs))  # line 4
-        state = env_reset(jax.random.split(k_reset, num_envs), xi)  # line 5
-        prior = model.prior(ts.model)  # line 6
-        belief = jax.tree.map(lambda p: jnp.broadcast_to(p, (num_envs,) + p.shape), prior)
-
-        def policy_actions(x: jax.Array, step_key: jax.Array, step_noise: jax.Array | None):
-            if step_noise is None:  # white noise drawn per step (plain PPO)
-                return ppo.sample_action(ts.policy, config.ppo, x, step_key)
-            return ppo.action_from_noise(ts.policy, config.ppo, x, step_noise)
-
-        def env_step_fn(carry, xs):
-            state, belief = carry
-            step_key, step_noise = xs
-            x = policy_inputs(ts, state.obs, belief)
-            if not method.learns_policy:
-                u = random_actions(step_key)
-                log_prob = jnp.zeros(num_envs)
-            elif random_envs is None:
-                u, log_prob = policy_actions(x, step_key, step_noise)  # line 8
-            else:
-                k_policy, k_random = jax.random.split(step_key)
-                u, log_prob = policy_actions(x, k_policy, step_noise)
-                u = jnp.where(random_envs[:, None], random_actions(k_random), u)
-            # The model and the buffer see the applied (clipped) action, or the policy is
-            # paid for steps the model was told wrongly about; PPO keeps the raw u.
-            action = env.action_limit * jnp.clip(u, -1.0, 1.0)
-            next_state = env_step(state, action)  # line 10
-            s, s_next = state.obs, next_state.obs
-            # lines 9, 11, 12: pre-update error, belief update, post-update error
-            eps_pre, eps_post, next_belief = batched_observe(ts.model, belief, s, action, s_next)
-            out = dict(
-                obs=s, policy_inputs=x, actions=action, unit_actions=u, log_probs=log_prob,
-                eps_pre=eps_pre, eps_post=eps_post,
-                task_reward=next_state.reward, info=next_state.info, done=next_state.done,
-            )
-            return (next_state, next_belief), out
-
-        step_keys = jax.random.split(k_act, env.episode_length)
-        noise = None  # white: each step draws its own
-        if config.ppo.noise_exponent > 0 and method.learns_policy:
-            # One coloured sequence per episode and action dimension, drawn up front, from
-            # the end of the model warm-up on; the warm-up keeps white noise, whose random
-            # walks teach the model more (docs/tuning.md#ppo).
-            coloured = coloured_normal(
-                jax.random.fold_in(k_act, 1), config.ppo.noise_exponent, env.episode_length,
-                (num_envs, env.action_size),
-            )
-            white = jax.random.normal(jax.random.fold_in(k_act, 2), coloured.shape)
-            noise = jnp.where(ts.iteration >= config.model_warmup, coloured, white)
-        (final, _), out = jax.lax.scan(env_step_fn, (state, belief), (step_keys, noise))
-        obs = jnp.concatenate([out.pop("obs"), final.obs[None]])
-        return Rollout(obs=obs, xi=xi, **out)
-
-    return collect
-
-
-def finite_episodes(rollout: Rollout) -> jax.Array:
-    """(B,) True for the episodes whose states, errors and env info are all finite."""
-
-    def all_finite(x: jax.Array) -> jax.Array:
-        return jnp.all(jnp.isfinite(x.reshape(x.shape[0], x.shape[1], -1)), axis=(0, 2))
-
-    r = rollout
-    checked = [r.obs, r.eps_pre, r.eps_post] + [x[..., None] for x in jax.tree.leaves(r.info)]
-    return functools.reduce(jnp.logical_and, [all_finite(x) for x in checked])
-
-
-def mask_nonfinite(rollout: Rollout) -> tuple[Rollout, jax.Array]:
-    """(rollout with every entry of a non-finite episode zeroed, the (B,) valid mask).
-
-    Zeroing, not only weighting, keeps NaN out of every gradient (0 * NaN = NaN).
-    """
-    valid = finite_episodes(rollout)
-
-    def zero_invalid(x: jax.Array) -> jax.Array:
-        if x.ndim >= 2 and x.shape[1] == valid.shape[0]:
-            mask = valid.reshape((1, -1) + (1,) * (x.ndim - 2))
-            return jnp.where(mask, x, jnp.zeros_like(x))
-        return x
-
-    scrubbed = rollout.replace(**{
-        f.name: jax.tree.map(zero_invalid, getattr(rollout, f.name))
-        for f in dataclasses.fields(rollout) if f.name != "xi"
-    })
-    return scrubbed, valid
 
 
 def make_model_update(

@@ -1,0 +1,133 @@
+"""Typed configuration of a training run: ``TrainConfig`` (with ``ppo.PPOConfig`` and
+``bkf.ModelConfig`` inside), checked when it is built, and what follows from it."""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from domcur_jax import batching, bkf, ppo, rewards
+from domcur_jax.bkf import MODEL_CONTEXTS, ModelConfig
+from domcur_jax.heads import PREDICTION_HEADS
+
+METHODS = tuple(rewards.METHODS)
+POLICY_INPUTS = ("state", "state_belief")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    method: str = "domain_curiosity"
+    num_envs: int = 256
+    ppo: ppo.PPOConfig = ppo.PPOConfig()
+    model: ModelConfig = ModelConfig()
+    curiosity_lambda: float = 1e4  # lambda of the domain-curiosity / curiosity term
+    control_cost_coef: float = 1e-3  # c
+    contact_cost_coef: float = 1.0  # c_f
+    model_warmup: int = 20  # iterations with only model updates (no policy or value update)
+    clip_ramp: int = 50  # iterations over which the clip goes from 0 to ppo.clip
+    model_epochs: int = 4
+    # Passes per iteration during the model-only warm-up (None: model_epochs). The warm-up
+    # has no PPO cost, so extra passes there are cheap, and the model starts the policy
+    # phase having learned more from the random-walk data.
+    model_warmup_epochs: int | None = None
+    # Fraction of each iteration's episode pairs that act with the random collector's
+    # Gaussian actions (random_action_std) instead of the policy. Those episodes go into
+    # the model buffer only: no PPO update, no policy statistics, no reported return. So
+    # the model keeps seeing every region the policy has stopped visiting (on spots an
+    # abandoned spot's r_cur turned negative as the model forgot it). 0 (the default) is
+    # Algorithm 1 exactly; anything else departs from it.
+    model_random_fraction: float = 0.0
+    buffer_episodes: int = 25_000
+    random_action_std: float = 10.0  # the random collector's sigma, in env action units
+    policy_input: str = "state"
+    env_batching: str = "auto"
+    env_batching_chunk: int = 8
+    reward_normalization: bool = True
+
+    def __post_init__(self) -> None:
+        rewards.method(self.method)  # an unknown method raises ValueError
+        if self.model.context not in MODEL_CONTEXTS:
+            raise ValueError(
+                f"unknown model.context {self.model.context!r}; allowed: {', '.join(MODEL_CONTEXTS)}"
+            )
+        if self.model.prediction not in PREDICTION_HEADS:
+            raise ValueError(
+                f"unknown model.prediction {self.model.prediction!r}; allowed: {', '.join(PREDICTION_HEADS)}"
+            )
+        if self.policy_input not in POLICY_INPUTS:
+            raise ValueError(
+                f"unknown policy_input {self.policy_input!r}; allowed: {', '.join(POLICY_INPUTS)}"
+            )
+        if self.env_batching not in batching.BATCHING_MODES:
+            raise ValueError(
+                f"unknown env_batching {self.env_batching!r}; allowed: {', '.join(batching.BATCHING_MODES)}"
+            )
+        positive = {
+            "num_envs": self.num_envs,
+            "model_epochs": self.model_epochs,
+            "buffer_episodes": self.buffer_episodes,
+            "env_batching_chunk": self.env_batching_chunk,
+            "ppo.epochs": self.ppo.epochs,
+            "ppo.minibatches": self.ppo.minibatches,
+            "model.latent_size": self.model.latent_size,
+            "model.batch_pairs": self.model.batch_pairs,
+            "model.num_beliefs": self.model.num_beliefs,
+            "model.num_targets": self.model.num_targets,
+        }
+        for name, value in positive.items():
+            if not isinstance(value, int) or value <= 0:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        optional_positive = {
+            "model_warmup_epochs": self.model_warmup_epochs,
+            "model.causal_window": self.model.causal_window,
+        }
+        for name, value in optional_positive.items():
+            if value is not None and (not isinstance(value, int) or value <= 0):
+                raise ValueError(f"{name} must be a positive integer or None, got {value!r}")
+        for name, value in {"model_warmup": self.model_warmup, "clip_ramp": self.clip_ramp}.items():
+            if not isinstance(value, int) or value < 0:
+                raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
+        if not 0.0 <= self.model_random_fraction < 1.0:
+            raise ValueError(
+                f"model_random_fraction must be in [0, 1), got {self.model_random_fraction!r}"
+            )
+        if self.method != "random" and self.model_random_pairs >= self.num_envs // 2:
+            raise ValueError(
+                f"model_random_fraction {self.model_random_fraction} leaves no episode pair to the policy "
+                f"at num_envs={self.num_envs}"
+            )
+        if self.random_action_std <= 0:
+            raise ValueError(f"random_action_std must be > 0, got {self.random_action_std!r}")
+        if not self.ppo.noise_exponent >= 0:  # also rejects NaN
+            raise ValueError(
+                f"ppo.noise_exponent must be >= 0 (0: white noise), got {self.ppo.noise_exponent!r}"
+            )
+        if self.num_envs % 2:
+            raise ValueError(
+                f"num_envs must be even (episodes come in pairs sharing xi), got {self.num_envs}"
+            )
+        if self.buffer_episodes < self.num_envs:
+            raise ValueError(
+                f"buffer_episodes ({self.buffer_episodes}) must be >= num_envs ({self.num_envs})"
+            )
+
+    @property
+    def model_random_pairs(self) -> int:
+        """Episode pairs per iteration that the random collector plays for the model."""
+        return round(self.model_random_fraction * self.num_envs / 2)
+
+    def clip_at(self, iteration: jax.Array) -> jax.Array:
+        """PPO clip coefficient: 0 during the warm-up, then a linear ramp to ppo.clip."""
+        progress = (iteration - self.model_warmup + 1) / max(self.clip_ramp, 1)
+        return self.ppo.clip * jnp.clip(progress, 0.0, 1.0)
+
+
+def make_model(env: Any, config: TrainConfig) -> bkf.BKF:
+    return bkf.BKF.from_config(env.obs_size, env.action_size, config.model)
+
+
+def policy_input_size(env: Any, config: TrainConfig) -> int:
+    extra = 2 * config.model.latent_size if config.policy_input == "state_belief" else 0
+    return env.obs_size + extra
