@@ -77,13 +77,19 @@ class BraxEnv(brax_base.Env):
         return "mjx" if self._env.name in ("findbox", "fetchslide") else "jax"
 
 
+# The axis name of every brax trainer's pmap (``_PMAP_AXIS_NAME`` in brax.training.agents).
+# pmap's outputs live on a mesh of that name; inputs on another mesh compile the pmapped
+# training epoch a second time (its first call gets the replicated state, later ones its output).
+BRAX_PMAP_AXIS = "i"
+
+
 def _device_put_replicated(x: Any, devices: Sequence[jax.Device]) -> Any:
     """``x`` (a pytree) stacked along a new leading axis, one full copy on each device."""
     devices = list(devices)
     if not devices:
         raise ValueError("device_put_replicated needs a non-empty sequence of devices")
     sharding = jax.sharding.NamedSharding(
-        jax.sharding.Mesh(np.array(devices), ("replica",)), jax.sharding.PartitionSpec("replica")
+        jax.sharding.Mesh(np.array(devices), (BRAX_PMAP_AXIS,)), jax.sharding.PartitionSpec(BRAX_PMAP_AXIS)
     )
 
     def put(leaf):
@@ -98,7 +104,8 @@ def install_jax_compat() -> bool:
 
     brax 0.14.2's trainers (``ppo.train``) call it; JAX removed it in 0.10. The stand-in is
     JAX's documented drop-in replacement (``jax.device_put`` of the stacked copies with a
-    sharding over the devices). The one place this project patches a library.
+    sharding over the devices, its mesh axis named as brax's pmap axis). The one place this
+    project patches a library.
     """
     try:
         jax.device_put_replicated  # noqa: B018  (raises AttributeError once removed)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import envs
-from envs.brax_adapter import BraxEnv, _device_put_replicated, install_jax_compat
+from envs.brax_adapter import BRAX_PMAP_AXIS, BraxEnv, _device_put_replicated, install_jax_compat
 
 
 def test_spots_through_brax_training_wrappers():
@@ -83,6 +83,9 @@ def test_device_put_replicated_stand_in():
     assert out["n"].shape == (n,) and out["n"].dtype == jnp.int32
     with pytest.raises(ValueError):
         _device_put_replicated(tree, [])
+    # Placed as brax's pmapped epoch returns its state, so the epoch compiles once, not twice.
+    epoch = jax.pmap(lambda t: jax.tree.map(lambda v: v + 1, t), axis_name=BRAX_PMAP_AXIS)
+    assert jax.tree.map(lambda v: v.sharding, epoch(out)) == jax.tree.map(lambda v: v.sharding, out)
 
 
 def _brax_ppo(env, num_timesteps: int, num_envs: int = 8, unroll_length: int = 10):
