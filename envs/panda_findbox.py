@@ -60,8 +60,8 @@ Choices where the spec is silent
   contact are bitwise independent of ξ. No MJX model field is batched: ξ lives entirely in
   the state (``mjx.Data``), so plain ``jax.vmap`` / ``jax.lax.map`` over (key, ξ) batches it.
 - Table: the plane z = 0 (the robot's mounting surface); it collides as an infinite plane.
-- No self-collision (robot geoms only touch box and table); links 0–2 and the upper arm
-  tube cannot reach the box or table and carry mass only. Hand: a closed Franka Hand made
+- No self-collision (robot geoms only touch box and table); links 0–2, the upper arm
+  tube and the elbow geoms cannot reach the box or table and carry mass only. Hand: a closed Franka Hand made
   of two capsules (palm, fingers); no gripper actuation.
 - Inertia: published link masses spread uniformly over each link's capsules, so centres of
   mass and inertia tensors come from the capsule geometry, not the identified tensors.
@@ -78,8 +78,12 @@ Choices where the spec is silent
 - Non-finite physics is not repaired or hidden: the state is returned as MJX computes it
   and the training code masks such episodes (DESIGN.md §10). Ordinary (clipped) actions
   never produce NaN.
-- Solver: Newton, ``solver_iterations`` = 6, ``ls_iterations`` = 8, pyramidal cones,
-  dense Jacobian; ``substeps`` = 4 (physics dt 5 ms).
+- Solver: Newton, ``solver_iterations`` = 3, ``ls_iterations`` = 4 (6 / 8 before; same
+  trajectories to 1e-5 rad), pyramidal cones, dense Jacobian; ``substeps`` = 4 (physics dt
+  5 ms; 2 substeps drift ~8e-3 rad from 4 over a 2 s free motion, so 4 stay).
+- Collision pairs: only the robot geoms in ``colliding_geoms`` (default: forearm, wrist,
+  flange and hand, and the forearm side of link 4) against box and table; the elbow geoms
+  cannot reach either and carry mass only (12 pairs instead of 16).
 
 CPU performance note (2-core dev machine, JAX 0.10.2, mujoco-mjx 3.17.0): batch this env with
 ``lax.map`` on the CPU (``preferred_cpu_batching``); ``vmap`` is over 10x slower there. An earlier
@@ -117,6 +121,10 @@ ROBOT_GEOMS = (
     "link3_elbow", "link4_joint", "link4_arm", "link5_forearm", "link6_wrist",
     "link7_flange", "hand_palm", "hand_fingers",
 )
+# The robot geoms that can reach the table or a box anywhere in the box range. The elbow
+# geoms stay >= 3.5 cm clear over the whole joint range (sampled and locally minimised;
+# tests/test_panda_findbox.py checks it), so they need no collision pairs.
+REACHING_GEOMS = ROBOT_GEOMS[2:]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,8 +145,12 @@ class PandaFindBox(Env):
     box_y_range: tuple[float, float] = (-0.4, 0.4)
     q_init: tuple[float, ...] = READY_POSE
     init_noise: float = 0.0
-    solver_iterations: int = 6
-    ls_iterations: int = 8
+    # Newton iterations: 3 / 4 stay within 1e-5 rad of the earlier 6 / 8 while pushing on the
+    # box or the table (tests/test_panda_findbox.py states the tolerances); 2 / 4 did not.
+    solver_iterations: int = 3
+    ls_iterations: int = 4
+    # Robot geoms given collision pairs with box and table; the others only carry mass.
+    colliding_geoms: tuple[str, ...] = REACHING_GEOMS
 
     obs_size: int = 14
     action_size: int = 7
@@ -158,10 +170,12 @@ class PandaFindBox(Env):
         if self.dt <= 0 or self.action_limit <= 0:
             raise ValueError("dt and action_limit must be positive")
 
+        object.__setattr__(self, "colliding_geoms", tuple(self.colliding_geoms))  # JSON gives lists
         mj_model = mujoco.MjModel.from_xml_path(str(ASSET_PATH))
         mj_model.opt.timestep = self.dt / self.substeps
         mj_model.opt.iterations = self.solver_iterations
         mj_model.opt.ls_iterations = self.ls_iterations
+        _set_colliding(mj_model, self.colliding_geoms)
         _check_contact_layout(mj_model)
         if mj_model.nq != NUM_JOINTS or mj_model.nv != NUM_JOINTS or mj_model.nmocap != 1:
             raise ValueError("panda_findbox.xml must hold the 7 arm joints and one mocap box only")
@@ -333,9 +347,19 @@ class PandaFindBox(Env):
         return jnp.sum(jnp.where(with_box, norm, 0.0)), jnp.sum(jnp.where(with_table, norm, 0.0))
 
 
+def _set_colliding(mj_model: mujoco.MjModel, colliding: tuple[str, ...]) -> None:
+    """Switch off the collision bits of the robot geoms not in ``colliding``."""
+    unknown = sorted(set(colliding) - set(ROBOT_GEOMS))
+    if unknown:
+        raise ValueError(f"colliding_geoms: {unknown} are not robot geoms {ROBOT_GEOMS}")
+    for name in set(ROBOT_GEOMS) - set(colliding):
+        geom = mj_model.geom(name).id
+        mj_model.geom_contype[geom] = mj_model.geom_conaffinity[geom] = 0
+
+
 def _check_contact_layout(mj_model: mujoco.MjModel) -> None:
     if mj_model.opt.cone != mujoco.mjtCone.mjCONE_PYRAMIDAL or np.any(mj_model.geom_condim != 3):
         raise ValueError("panda_findbox.xml must use pyramidal cones and condim 3 everywhere")
 
 
-__all__ = ["PandaFindBox", "BOX_HALF_SIZE", "READY_POSE", "JOINT_VELOCITY_LIMITS"]
+__all__ = ["PandaFindBox", "BOX_HALF_SIZE", "READY_POSE", "JOINT_VELOCITY_LIMITS", "ROBOT_GEOMS", "REACHING_GEOMS"]

@@ -18,7 +18,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from envs.panda_findbox import BOX_HALF_SIZE, JOINT_VELOCITY_LIMITS, READY_POSE, PandaFindBox
+from envs.panda_findbox import (
+    ASSET_PATH, BOX_HALF_SIZE, JOINT_VELOCITY_LIMITS, READY_POSE, ROBOT_GEOMS, PandaFindBox,
+)
 
 T = 100
 # Joint configuration whose tool centre point is at (0.55, 0, 0.11): inside a box at x = 0.6,
@@ -42,6 +44,10 @@ def env() -> PandaFindBox:
 
 @pytest.fixture(scope="module")
 def rollout(env):
+    return _rollout_fn(env)
+
+
+def _rollout_fn(env):
     @jax.jit
     def run(xi, key, q_target, kp, kd, u, t0):
         state = env.reset(key, xi)
@@ -294,3 +300,67 @@ def test_vmap_matches_single_rollout(rollout, env):
     for i, xi in enumerate([XI_HIT, XI_MISS]):
         single = rollout(xi, u=_sinusoid())
         np.testing.assert_allclose(out.obs[i], single["obs"][0], atol=1e-5)
+
+
+# --- the fast physics settings against the earlier, slower ones ------------------------------
+
+# The settings before the collision pairs were pruned and the solver iterations lowered.
+REFERENCE_PHYSICS = dict(solver_iterations=6, ls_iterations=8, substeps=4, colliding_geoms=ROBOT_GEOMS)
+# Stated tolerances of the defaults against REFERENCE_PHYSICS over the 2 s scenarios below:
+# well inside one free-motion tracking step (FREE_Q_TOL, FREE_QD_TOL).
+SETTINGS_Q_TOL = 1e-4  # rad
+SETTINGS_QD_TOL = 1e-3  # rad/s
+SETTINGS_CONTACT_RTOL = 0.02  # mean contact cost over the scenario
+
+
+@pytest.fixture(scope="module")
+def reference_rollout():
+    return _rollout_fn(PandaFindBox(**REFERENCE_PHYSICS))
+
+
+@pytest.mark.parametrize("scenario", ["free", "box", "table"])
+def test_default_physics_match_the_reference_settings(rollout, reference_rollout, scenario):
+    """Free motion, pushing into the box and pressing on the table, as with the old settings."""
+    cases = {
+        "free": dict(xi=np.array([0.7, -0.4]), u=_sinusoid()),
+        "box": dict(xi=XI_HIT, q_target=Q_IN_BOX, kp=16.0, kd=8.0),
+        "table": dict(xi=XI_MISS, q_target=Q_INTO_TABLE, kp=16.0, kd=8.0),
+    }
+    new, ref = rollout(**cases[scenario]), reference_rollout(**cases[scenario])
+    touching = (ref["contact_cost"] > 1.0).sum()
+    assert touching == 0 if scenario == "free" else touching > 20
+    np.testing.assert_allclose(new["obs"][:, :7], ref["obs"][:, :7], rtol=0, atol=SETTINGS_Q_TOL)
+    np.testing.assert_allclose(new["obs"][:, 7:], ref["obs"][:, 7:], rtol=0, atol=SETTINGS_QD_TOL)
+    np.testing.assert_allclose(new["contact_cost"].mean(), ref["contact_cost"].mean(),
+                               rtol=SETTINGS_CONTACT_RTOL, atol=1e-6)
+    np.testing.assert_array_equal(new["contact_cost"] > 1.0, ref["contact_cost"] > 1.0)
+
+
+def test_geoms_without_collision_pairs_cannot_reach_box_or_table(env):
+    """Robot geoms left out of ``colliding_geoms`` stay clear of the table and of every box
+    position, over random configurations in the joint range (the pairs are not needed)."""
+    m = mujoco.MjModel.from_xml_path(str(ASSET_PATH))
+    box = m.geom("box").id
+    # One box covering all box positions: x in 0.5 +- 0.1 .. 0.7 +- 0.1, y in +-0.4 +- 0.1.
+    m.body_pos[m.body("box").id] = [
+        sum(env.box_x_range) / 2, sum(env.box_y_range) / 2, BOX_HALF_SIZE]
+    m.geom_size[box] = [
+        (env.box_x_range[1] - env.box_x_range[0]) / 2 + BOX_HALF_SIZE,
+        (env.box_y_range[1] - env.box_y_range[0]) / 2 + BOX_HALF_SIZE, BOX_HALF_SIZE]
+    d = mujoco.MjData(m)
+    lo, hi = env.joint_range.T
+    rng = np.random.default_rng(0)
+    left_out = [m.geom(g).id for g in ROBOT_GEOMS if g not in env.colliding_geoms]
+    clearance = np.inf
+    fromto = np.zeros(6)
+    for q in rng.uniform(lo - 1e-3, hi + 1e-3, (20000, 7)):
+        d.qpos[:7] = q
+        mujoco.mj_kinematics(m, d)
+        for g in left_out:
+            for other in (box, m.geom("table").id):
+                clearance = min(clearance, mujoco.mj_geomDistance(m, d, g, other, 1.0, fromto))
+    assert clearance > 0.02, f"a geom without collision pairs came within {clearance:.3f} m"
+    # Those geoms have no collision bits in the env's model; the others keep theirs.
+    for g in ROBOT_GEOMS:
+        gid = env.mj_model.geom(g).id
+        assert (env.mj_model.geom_contype[gid] != 0) == (g in env.colliding_geoms), g

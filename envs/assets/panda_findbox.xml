@@ -31,7 +31,9 @@
     robot        (contype 1, conaffinity 0): touches box and table, never itself;
     table, box   (contype 2, conaffinity 1): touch the robot only.
   Links 0-2 and the upper-arm tube of link 3 cannot reach the box or the table from their
-  joint ranges, so they carry mass but do not collide (fewer MJX collision pairs).
+  joint ranges, so they carry mass but do not collide (fewer MJX collision pairs). Nor can
+  the elbow geoms link3_elbow and link4_joint: envs/panda_findbox.py clears the collision
+  bits of every robot geom not in its colliding_geoms (by default those two).
 
   The timestep and solver iterations are set by envs/panda_findbox.py from its
   configuration; the values here are only defaults.
@@ -40,7 +42,7 @@
   <compiler angle="radian" autolimits="true" inertiafromgeom="true"/>
 
   <option timestep="0.005" integrator="Euler" cone="pyramidal" jacobian="dense"
-          iterations="6" ls_iterations="8">
+          iterations="3" ls_iterations="4">
     <flag eulerdamp="disable"/>
   </option>
 
