@@ -4,7 +4,9 @@ predictions and rewards, (3) the full train_step, at several num_envs.
     python benchmarks/steps_per_sec.py --env spots [--num-envs 64 256 1024] [--repeats 5]
                                        [--preset auto] [--parts env rollout train]
                                        [--batching auto] [--warmup-calls 3]
-                                       [--overrides JSON] [--json OUT.json]
+                                       [--overrides JSON] [--env-overrides JSON]
+                                       [--train-phases train_step_warmup train_step]
+                                       [--no-cache] [--json OUT.json]
 
 Each figure is the median over ``--repeats`` timed calls after one compile call and
 ``--warmup-calls`` untimed calls (default 3: on the 2-core CPU the first few calls of a
@@ -15,7 +17,12 @@ state: ``train_step_warmup`` at iteration 0 (the model-only warm-up: no policy c
 ramp (the PPO phase, ``model_epochs`` passes). All parts are measured in one process
 so their ratios are comparable on a noisy machine. ``--parts env`` times only the
 environment (random actions, the config's batching mode); ``--batching`` overrides the
-preset's ``env_batching`` (e.g. to compare ``map`` and ``map_vmap`` on the CPU).
+preset's ``env_batching`` (e.g. to compare ``map`` and ``map_vmap`` on the CPU);
+``--env-overrides`` sets env fields (e.g. findbox's ``solver_iterations``). Each row also
+reports the train_step's first-call compile time (``train_step_compile``: trace+lower and
+XLA compile); with the persistent cache warm that is a cache load, so ``--no-cache`` gives
+the cold figure. The functions (``setup``, ``sized``, ``measure_row``) are what
+benchmarks/peers.py reuses.
 """
 from __future__ import annotations
 
@@ -26,13 +33,14 @@ import platform
 import statistics
 import sys
 import time
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 
 import envs
 from domcur_jax import batching, compilation_cache
-from domcur_jax.train import make_collect, make_train
+from domcur_jax.train import TrainConfig, make_collect, make_train
 from experiments.configs import presets
 
 
@@ -78,61 +86,119 @@ def env_only(env, config, num_envs):
 
 
 PARTS = ("env", "rollout", "train")
+# The two phases of the train_step, each timed from a fresh state (see the module docstring).
+TRAIN_PHASES = ("train_step_warmup", "train_step")
+
+
+def setup(env_name: str, preset_name: str, overrides: dict | None = None,
+          env_overrides: dict | None = None, cache: bool = True) -> tuple[presets.Preset, TrainConfig, Any]:
+    """(preset, its TrainConfig with ``overrides``, the env with the preset's and ``env_overrides``).
+
+    ``cache`` turns on the persistent compilation cache (off: cold compile times)."""
+    if cache:
+        compilation_cache.enable()
+    preset = presets.get(env_name, preset_name)
+    base, _ = presets.with_overrides(preset, overrides or {})
+    env = envs.make(env_name, **{**preset.env_overrides, **(env_overrides or {})})
+    return preset, base, env
+
+
+def sized(base: TrainConfig, num_envs: int, batching: str | None = None) -> TrainConfig:
+    """``base`` at ``num_envs`` (the buffer grown to hold 4 iterations), batching overridden."""
+    config = dataclasses.replace(base, num_envs=num_envs, buffer_episodes=max(4 * num_envs, base.buffer_episodes))
+    return config if batching is None else dataclasses.replace(config, env_batching=batching)
+
+
+def measure_row(env, config: TrainConfig, repeats: int, parts: tuple[str, ...] = PARTS,
+                warmup_calls: int = 3, train_phases: tuple[str, ...] = TRAIN_PHASES) -> dict:
+    """One row of figures for ``config.num_envs`` environments (see the module docstring).
+
+    ``compile_s`` holds each part's first call (compile + one run; for the train_step, one
+    run of the compiled function); ``train_step_compile`` is the train_step's first-call
+    compile time split into trace+lower and XLA compile (a persistent-cache hit makes the
+    latter small: pass ``--no-cache`` for a cold figure).
+    """
+    n = config.num_envs
+    steps = n * env.episode_length
+    key = jax.random.PRNGKey(1)
+    row: dict = {"num_envs": n, "env_batching": batching_mode(env, config), "compile_s": {}}
+    timed = lambda fn, arg: _time(fn, arg, repeats, warmup_calls)  # noqa: E731
+    if "env" in parts:
+        row["compile_s"]["env_only"], t = timed(env_only(env, config, n), key)
+        row["env_only_steps_per_s"] = steps / t
+    if "rollout" in parts or "train" in parts:
+        init_fn, train_step = make_train(env, config)
+    if "rollout" in parts:
+        ts = init_fn(jax.random.PRNGKey(0))
+        collect = jax.jit(make_collect(env, config))
+        row["compile_s"]["rollout"], t = timed(lambda k: collect(ts, k), key)
+        row["rollout_with_model_steps_per_s"] = steps / t
+    if "train" in parts:
+        row["train_step_compile"], compiled = compile_time(train_step, init_fn(jax.random.PRNGKey(0)))
+        # train_step consumes its state: time successive iterations, from a fresh state
+        # set to the first iteration of each phase (one compiled function serves both).
+        first = {"train_step_warmup": 0, "train_step": config.model_warmup + config.clip_ramp}
+        for label in train_phases:
+            ts = init_fn(jax.random.PRNGKey(0))
+            state = {"ts": ts.replace(iteration=jnp.full_like(ts.iteration, first[label]))}
+
+            def advance(_):
+                state["ts"], metrics = compiled(state["ts"])
+                return metrics
+
+            row["compile_s"][label], t = timed(advance, None)
+            row[f"{label}_steps_per_s"] = steps / t
+            row[f"{label}_seconds"] = t
+    figures = "  ".join(f"{k[:-len('_steps_per_s')]} {v:12.0f}" for k, v in row.items() if k.endswith("_steps_per_s"))
+    print(f"num_envs={n:6d} [{row['env_batching']}]  {figures} env-steps/s  compile {row['compile_s']}"
+          f"{'  train_step ' + str(row['train_step_compile']) if 'train_step_compile' in row else ''}", flush=True)
+    return row
+
+
+def compile_time(jitted, *args) -> tuple[dict, Any]:
+    """({"lower_s", "compile_s"}, the compiled function): seconds to trace+lower and to
+    XLA-compile ``jitted`` for ``args`` (nothing is run; call the compiled function)."""
+    t0 = time.perf_counter()
+    lowered = jitted.lower(*args)
+    t1 = time.perf_counter()
+    compiled = lowered.compile()
+    t2 = time.perf_counter()
+    return {"lower_s": round(t1 - t0, 2), "compile_s": round(t2 - t1, 2)}, compiled
 
 
 def measure(env_name: str, preset_name: str, sizes: list[int], repeats: int,
             parts: tuple[str, ...] = PARTS, batching: str | None = None, warmup_calls: int = 3,
-            overrides: dict | None = None) -> dict:
-    compilation_cache.enable()
-    preset = presets.get(env_name, preset_name)
-    base, _ = presets.with_overrides(preset, overrides or {})
-    env = envs.make(env_name, **preset.env_overrides)
-    rows = []
-    for n in sizes:
-        config = dataclasses.replace(base, num_envs=n, buffer_episodes=max(4 * n, base.buffer_episodes))
-        if batching is not None:
-            config = dataclasses.replace(config, env_batching=batching)
-        steps = n * env.episode_length
-        key = jax.random.PRNGKey(1)
-        row: dict = {"num_envs": n, "env_batching": batching_mode(env, config), "compile_s": {}}
-        timed = lambda fn, arg: _time(fn, arg, repeats, warmup_calls)  # noqa: E731
-        if "env" in parts:
-            row["compile_s"]["env_only"], t = timed(env_only(env, config, n), key)
-            row["env_only_steps_per_s"] = steps / t
-        if "rollout" in parts or "train" in parts:
-            init_fn, train_step = make_train(env, config)
-        if "rollout" in parts:
-            ts = init_fn(jax.random.PRNGKey(0))
-            collect = jax.jit(make_collect(env, config))
-            row["compile_s"]["rollout"], t = timed(lambda k: collect(ts, k), key)
-            row["rollout_with_model_steps_per_s"] = steps / t
-        if "train" in parts:
-            # train_step consumes its state: time successive iterations, from a fresh state
-            # set to the first iteration of each phase (one compiled function serves both).
-            phases = {"train_step_warmup": 0, "train_step": config.model_warmup + config.clip_ramp}
-            for label, first_iteration in phases.items():
-                ts = init_fn(jax.random.PRNGKey(0))
-                state = {"ts": ts.replace(iteration=jnp.full_like(ts.iteration, first_iteration))}
-
-                def advance(_):
-                    state["ts"], metrics = train_step(state["ts"])
-                    return metrics
-
-                row["compile_s"][label], t = timed(advance, None)
-                row[f"{label}_steps_per_s"] = steps / t
-                row[f"{label}_seconds"] = t
-        rows.append(row)
-        figures = "  ".join(f"{k[:-len('_steps_per_s')]} {v:12.0f}" for k, v in row.items() if k.endswith("_steps_per_s"))
-        print(f"num_envs={n:6d} [{row['env_batching']}]  {figures} env-steps/s  compile {row['compile_s']}", flush=True)
-    device = jax.devices()[0]
+            overrides: dict | None = None, env_overrides: dict | None = None,
+            train_phases: tuple[str, ...] = TRAIN_PHASES, cache: bool = True) -> dict:
+    preset, base, env = setup(env_name, preset_name, overrides, env_overrides, cache)
+    rows = [measure_row(env, sized(base, n, batching), repeats, parts, warmup_calls, train_phases)
+            for n in sizes]
     return {
         "env": env_name, "preset": preset.name, "episode_length": env.episode_length,
-        "backend": jax.default_backend(), "device": getattr(device, "device_kind", str(device)),
-        "jax_version": jax.__version__, "python": platform.python_version(),
-        "date": time.strftime("%Y-%m-%d"), "repeats": repeats, "warmup_calls": warmup_calls,
-        "overrides": overrides or {},
+        **machine(), "repeats": repeats, "warmup_calls": warmup_calls,
+        "overrides": overrides or {}, "env_overrides": env_overrides or {},
         "command": " ".join(sys.argv), "rows": rows,
     }
+
+
+def machine() -> dict:
+    """Backend, card, versions and date of this process (for every result file)."""
+    device = jax.devices()[0]
+    return {
+        "backend": jax.default_backend(), "device": getattr(device, "device_kind", str(device)),
+        "jax_version": jax.__version__, "python": platform.python_version(),
+        "date": time.strftime("%Y-%m-%d"),
+    }
+
+
+def json_arg(parser: argparse.ArgumentParser, name: str, text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except ValueError as e:
+        parser.error(f"bad {name} {text!r}: {e}")
+    if not isinstance(value, dict):
+        parser.error(f"{name} must be a JSON object, got {text!r}")
+    return value
 
 
 def main(argv=None) -> int:
@@ -146,18 +212,24 @@ def main(argv=None) -> int:
     p.add_argument("--batching", choices=batching.BATCHING_MODES, help="override the preset's env_batching")
     p.add_argument("--overrides", default="{}",
                    help='JSON of preset overrides, as benchmarks/seed_sweep.py takes, e.g. \'{"model_epochs": 8}\'')
+    p.add_argument("--env-overrides", default="{}",
+                   help='JSON of env field overrides on top of the preset\'s, e.g. \'{"solver_iterations": 2}\'')
+    p.add_argument("--train-phases", nargs="+", choices=TRAIN_PHASES, default=list(TRAIN_PHASES),
+                   help="which train_step phases to time (default: both)")
+    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache (cold compiles)")
     p.add_argument("--json", help="also write the result here")
     args = p.parse_args(argv)
     sizes = args.num_envs or ([64, 256, 1024] if jax.default_backend() == "cpu" else [1024, 4096, 16384])
     if args.repeats <= 0 or args.warmup_calls < 0 or any(n <= 0 for n in sizes):
         p.error("--repeats and --num-envs must be positive, --warmup-calls non-negative")
+    overrides = json_arg(p, "--overrides", args.overrides)
+    env_overrides = json_arg(p, "--env-overrides", args.env_overrides)
     try:
-        overrides = json.loads(args.overrides)
         presets.with_overrides(presets.get(args.env, args.preset), overrides)
     except (ValueError, TypeError) as e:
         p.error(f"bad --overrides {args.overrides!r}: {e}")
     result = measure(args.env, args.preset, sizes, args.repeats, tuple(args.parts), args.batching,
-                     args.warmup_calls, overrides)
+                     args.warmup_calls, overrides, env_overrides, tuple(args.train_phases), not args.no_cache)
     text = json.dumps(result, indent=2)
     print(text)
     if args.json:
