@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# The GPU benchmark runs recorded in RESULTS.md for the MJX environments (issue 3), run in
-# the repo root of the GPU machine with the project importable; results go to $1 (a folder).
+# Env-only and train_step throughput of the MJX envs on a GPU (RESULTS.md, "MJX environments
+# on the GPU"), run in the repo root of the GPU machine; results go to $1 (a folder).
 set -u
-out=${1:?usage: benchmarks/gpu_issue3.sh OUT_DIR}
+out=${1:?usage: benchmarks/gpu_env_throughput.sh OUT_DIR}
 export PYTHONUNBUFFERED=1
 bench="python benchmarks/steps_per_sec.py"
 # Full train_step against env-only at the findbox GPU preset's num_envs (one process: ratio).
