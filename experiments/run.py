@@ -548,17 +548,27 @@ def _warmup_warning(plan: Plan) -> str | None:
             f"{warmup}): the evaluation shows the untrained initial policy")
 
 
-def _evaluate(plan: Plan, env: Any, collect: Callable, ts: Any, files: RunFiles, train_seconds: float) -> dict:
-    """Evaluate one run's policy on fresh episodes; writes summary.json and the figure."""
+def _evaluate(plan: Plan, env: Any, collect: Callable, ts: Any, files: RunFiles, train_seconds: float,
+              random_collect: Callable) -> dict:
+    """Evaluate one run's policy on fresh episodes, beside the random collector on the same
+    xi draws; writes summary.json and the figure."""
     import jax
+    import jax.numpy as jnp
     import numpy as np
 
+    from domcur_jax import rewards
     from experiments import plots
     from experiments.summaries import SUMMARIES
 
-    rollout = collect(ts, jax.random.fold_in(jax.random.PRNGKey(plan.seed), 10**6))
+    eval_key = jax.random.fold_in(jax.random.PRNGKey(plan.seed), 10**6)
+    rollout = collect(ts, eval_key)
+    c = plan.train_config
+    terms = rewards.method(plan.method).reward_terms(
+        rollout.eps_pre, rollout.eps_post, rollout.task_reward, rollout.control_cost, rollout.contact_cost,
+        c.curiosity_lambda, c.control_cost_coef, c.contact_cost_coef)
     summary: dict[str, Any] = {
         "env": plan.env_name, "method": plan.method, "preset": plan.preset_name,
+        "preset_description": plan.description,
         "seed": plan.seed, "iterations": plan.iterations, "train_seconds": round(train_seconds, 1),
         "eval_episodes": plan.eval_episodes,
         "nonfinite_episodes": int(ts.nonfinite_episodes),
@@ -569,6 +579,11 @@ def _evaluate(plan: Plan, env: Any, collect: Callable, ts: Any, files: RunFiles,
     if warning:
         summary["warning"] = warning
     summary.update(SUMMARIES[plan.env_name](env, rollout))
+    summary["eval_cost_shares"] = {k: float(v) for k, v in terms.cost_shares(jnp.ones_like(terms.signal)).items()}
+    if plan.method != "random" and plan.env_name in KEY_FIGURES:
+        key_figure = KEY_FIGURES[plan.env_name]
+        baseline = SUMMARIES[plan.env_name](env, random_collect(ts, eval_key))
+        summary[f"random_policy_{key_figure}"] = baseline[key_figure]
     figure_name, draw = plots.RUN_FIGURES[plan.env_name]
     _keep_earlier_results(plan.out, [figure_name, "summary.json"])
     draw(env, rollout, plan.out / figure_name, title=f"{plan.env_name}: {plan.method} (5 evaluation episodes)")
@@ -708,7 +723,8 @@ def execute(plan: Plan | SeedsPlan, warm_start: WarmStart | None = None,
 
     eval_env = env.replace(episode_length=first.eval_steps) if first.eval_steps else env
     collect = jax.jit(make_collect(eval_env, config, first.eval_episodes))
-    summaries = [_evaluate(r, eval_env, collect, s, f, f.wall_offset + segment_s)
+    random_collect = jax.jit(make_collect(eval_env, dataclasses.replace(config, method="random"), first.eval_episodes))
+    summaries = [_evaluate(r, eval_env, collect, s, f, f.wall_offset + segment_s, random_collect)
                  for r, s, f in zip(runs, states, files)]
     for summary in summaries:
         print(json.dumps({k: v for k, v in summary.items() if k != "final_metrics"}, indent=2))

@@ -41,6 +41,7 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
     p.add_argument("--probe-pairs", type=int, default=32)
     p.add_argument("--probe-updates", type=int, default=2000)
+    p.add_argument("--probe-heads", nargs="+", default=["affine", "mlp"], help="heads to probe (mlp is needed)")
     args = p.parse_args()
     out = Path(args.out)
 
@@ -49,7 +50,7 @@ def main() -> None:
     from experiments.configs import presets
 
     probes = {}
-    for head in ("affine", "mlp"):
+    for head in args.probe_heads:
         probes[head] = findbox_model_probe.main([
             "--prediction", head, "--pairs", str(args.probe_pairs), "--updates", str(args.probe_updates),
             "--json", str(out / f"probe_{head}_pair.json")])
