@@ -19,6 +19,7 @@ import dataclasses
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
@@ -42,8 +43,12 @@ def main() -> None:
     p.add_argument("--probe-pairs", type=int, default=32)
     p.add_argument("--probe-updates", type=int, default=2000)
     p.add_argument("--probe-heads", nargs="+", default=["affine", "mlp"], help="heads to probe (mlp is needed)")
+    p.add_argument("--deadline-s", type=float, default=540.0,
+                   help="run the Table I evaluation of seed 0's policy only if it can end before this")
+    p.add_argument("--evaluation-s", type=float, default=220.0, help="expected seconds of that evaluation")
     args = p.parse_args()
     out = Path(args.out)
+    start = time.time()
 
     from benchmarks import findbox_model_probe
     from experiments import run
@@ -69,6 +74,14 @@ def main() -> None:
                                                  indent=2, default=str))
     subprocess.run(["tar", "czf", str(out / "findbox_session.tar.gz"), "--exclude=checkpoints", str(RUN_DIR)],
                    check=True)
+    if time.time() - start + args.evaluation_s < args.deadline_s:
+        subprocess.run([sys.executable, "-m", "experiments.evaluate", "--env", "findbox", "--preset", "gpu",
+                        "--runs", str(RUN_DIR / f"seed{args.seeds[0]}"), "--seeds", "1", "--episodes", "2000",
+                        "--evaluator-steps", "1500", "--collectors", "random", "random_reach",
+                        "domain_curiosity", "box_reach", "--out", "runs/findbox-gpu-eval"], check=False)
+        subprocess.run(["tar", "czf", str(out / "findbox_eval.tar.gz"), "runs/findbox-gpu-eval"], check=False)
+    else:
+        print(f"[session] no time left for the evaluation ({time.time() - start:.0f} s used)")
 
 
 if __name__ == "__main__":
