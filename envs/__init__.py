@@ -16,6 +16,7 @@ _REGISTRY: dict[str, tuple[str, str]] = {
     "spots": ("envs.spots", "SpotsAndHoneypots"),
     "fetchslide": ("envs.fetch_slide", "FetchSlide"),
     "findbox": ("envs.panda_findbox", "PandaFindBox"),
+    "scene": ("envs.scene", "SceneEnv"),  # any MJCF: envs.make("scene", scene="my.toml")
 }
 
 
@@ -34,8 +35,7 @@ def make(name: str, **overrides: Any) -> Env:
         raise ValueError(f"unknown environment {name!r}; allowed: {', '.join(names())}")
     module, class_name = _REGISTRY[name]
     env_class = getattr(importlib.import_module(module), class_name)
-    env = env_class()
-    return env.replace(**overrides) if overrides else env
+    return env_class.from_overrides(**overrides)
 
 
 __all__ = ["Env", "EnvState", "make", "names", "register"]

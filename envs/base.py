@@ -86,6 +86,15 @@ class Env:
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         raise NotImplementedError
 
+    @classmethod
+    def from_overrides(cls, **overrides: Any) -> "Env":
+        """The environment with default configuration and ``overrides`` (what ``envs.make`` builds).
+
+        Environments that cannot be built without some option (the scene env needs its
+        scene) override this."""
+        env = cls()
+        return env.replace(**overrides) if overrides else env
+
     def replace(self, **overrides: Any) -> "Env":
         """A copy with some configuration fields replaced; unknown fields are an error."""
         known = {f.name for f in dataclasses.fields(self)}  # type: ignore[arg-type]
