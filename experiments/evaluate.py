@@ -1,6 +1,7 @@
 """Reproduce the paper's evaluation (Tables I and II, the Bayes figure, DESIGN.md §8) for one env.
 
-    python -m experiments.evaluate --env {spots,fetchslide,findbox} [--runs DIR ...] [--seeds K]
+    python -m experiments.evaluate --env {spots,fetchslide,findbox,scene} [--scene FILE.toml]
+                                   [--runs DIR ...] [--seeds K]
                                    [--out DIR] [--preset auto|cpu|gpu] [--episodes N]
                                    [--collectors NAME ...] [--evaluator-steps K]
                                    [--episode-length T] [--train-iterations N] [--train-num-envs N]
@@ -93,7 +94,7 @@ from experiments.cli import ArgumentParser, UsageError, run_main
 
 TRAIN_FRACTION = 0.8
 PREDICTION_AFTER = 50  # observed samples before the Table II next-state error
-XI_ERROR_AFTER = {"spots": 50, "fetchslide": 50, "findbox": 200}
+XI_ERROR_AFTER = {"spots": 50, "fetchslide": 50, "findbox": 200, "scene": 50}
 POLICY_LABELS = {"domain_curiosity": "Domain curiosity", "curiosity": "Curiosity", "task": "Task policy"}
 # (name, label) in the paper's row order.
 COLLECTORS: dict[str, tuple[tuple[str, str], ...]] = {
@@ -110,9 +111,12 @@ COLLECTORS: dict[str, tuple[tuple[str, str], ...]] = {
         ("random", "Random"), ("random_reach", "Random reach"), ("curiosity", "Curiosity"),
         ("domain_curiosity", "Domain curiosity"), ("box_reach", "Reach into box (reference, knows xi)"),
     ),
+    # A user's scene (--scene FILE.toml) has no task or hand-made policy: random is the reference.
+    "scene": (("random", "Random"), ("curiosity", "Curiosity"), ("domain_curiosity", "Domain curiosity")),
 }
-REFERENCE = {"spots": "uniform", "fetchslide": "task", "findbox": "box_reach"}
-PAPER_ENV_NAMES = {"spots": "SpotsAndHoneypots", "fetchslide": "FetchSlide", "findbox": "PandaFindBox"}
+REFERENCE = {"spots": "uniform", "fetchslide": "task", "findbox": "box_reach", "scene": "random"}
+PAPER_ENV_NAMES = {"spots": "SpotsAndHoneypots", "fetchslide": "FetchSlide", "findbox": "PandaFindBox",
+                   "scene": "Scene"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,6 +152,22 @@ def default_settings(env_name: str, preset: str) -> EvalSettings:
     return EvalSettings(16, 2, 250, 250, 200, 200, 16)
 
 
+def scene_settings(scene: str, preset: str, episode_length: int) -> EvalSettings:
+    """Sizes for a scene env: a generic base (episodes of the scene's length, the sequence
+    models on the first 100 transitions) with the scene file's [evaluate.<preset>] applied."""
+    from experiments.configs import scene as scene_presets
+
+    if preset == "gpu":
+        base = EvalSettings(4000, 3, episode_length, min(100, episode_length), 3000, 2000, 256)
+    else:
+        base = EvalSettings(512, 2, episode_length, min(100, episode_length), 1000, 500, 64)
+    overrides = scene_presets.evaluation_overrides(scene, preset)
+    try:
+        return dataclasses.replace(base, **overrides)
+    except TypeError as error:
+        raise UsageError(f"{scene}: [evaluate.{preset}]: {error}") from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     from experiments.configs.presets import PRESET_NAMES
 
@@ -156,7 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Collect data with every collector, train the xi identifier and the next-state model on it, "
                     "and write the paper's Tables I/II and figures (DESIGN.md §8).",
     )
-    p.add_argument("--env", help="environment: spots, fetchslide or findbox (required)")
+    p.add_argument("--env", help="environment: spots, fetchslide, findbox or scene (required)")
+    p.add_argument("--scene", metavar="TOML", help="the scene file of --env scene (docs/scene.md)")
     p.add_argument("--runs", nargs="+", metavar="DIR",
                    help="experiments.run directories with trained policies (domain_curiosity, curiosity; fetchslide "
                         "also task); methods not given are trained here under OUT/runs")
@@ -196,6 +217,7 @@ class Plan:
     policies: dict[str, PolicyRun]
     env_overrides: dict
     notes: list[str]
+    scene: str | None = None  # the scene file of --env scene
 
 
 # --- run directories ---------------------------------------------------------------------
@@ -301,7 +323,7 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
     import envs
     from domcur_jax.checkpoint import CheckpointError
     from experiments import run as run_cli
-    from experiments.configs import presets
+    from experiments.configs import scene as scene_presets
 
     if not args.env:
         raise UsageError(f"--env is required; allowed: {', '.join(sorted(COLLECTORS))}")
@@ -312,12 +334,16 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
         raise UsageError(f"{'no evaluation defined for' if known else 'unknown'} environment {env_name!r}; "
                          f"allowed: {', '.join(allowed)}")
     try:
-        preset = presets.get(env_name, args.preset)
+        preset = scene_presets.preset_for(env_name, args.preset, args.scene)
     except ValueError as error:
         raise UsageError(str(error)) from None
     for name in ("seeds", "episodes", "evaluator_steps", "episode_length", "train_iterations", "train_num_envs"):
         _positive("--" + name.replace("_", "-"), getattr(args, name))
-    base = default_settings(env_name, preset.name)
+    if env_name == scene_presets.SCENE_ENV:
+        scene_length = envs.make(env_name, **preset.env_overrides).episode_length
+        base = scene_settings(args.scene, preset.name, scene_length)
+    else:
+        base = default_settings(env_name, preset.name)
     settings = dataclasses.replace(
         base,
         episodes=args.episodes or base.episodes,
@@ -377,7 +403,7 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
         if method in policies:
             continue
         argv = ["--env", env_name, "--method", method, "--preset", preset.name, "--seed", "0",
-                "--out", str(out / "runs" / f"{env_name}-{method}")]
+                "--out", str(out / "runs" / f"{env_name}-{method}")] + (["--scene", args.scene] if args.scene else [])
         if args.train_iterations:
             argv += ["--iterations", str(args.train_iterations)]
         if args.train_num_envs:
@@ -397,7 +423,7 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
             except CheckpointError as error:
                 raise UsageError(f"--runs {policy.path}: {error}") from None
     return Plan(env_name=env_name, preset_name=preset.name, settings=settings, out=out, collectors=collectors,
-                policies=policies, env_overrides=env_overrides, notes=notes)
+                policies=policies, env_overrides=env_overrides, notes=notes, scene=args.scene)
 
 
 # --- collection ----------------------------------------------------------------------------
@@ -413,9 +439,9 @@ def collect(name: str, env: Any, plan: Plan, num_episodes: int, key) -> tuple[An
     if name.startswith("random_") and name != "random_reach":
         return C.collect_random(env, float(name.split("_", 1)[1]), num_episodes, key, return_info=True)
     if name == "random":
-        from experiments.configs import presets
+        from experiments.configs import scene as scene_presets
 
-        sigma = presets.get(plan.env_name, plan.preset_name).train.random_action_std
+        sigma = scene_presets.preset_for(plan.env_name, plan.preset_name, plan.scene).train.random_action_std
         return C.collect_random(env, sigma, num_episodes, key, return_info=True)
     if name == "uniform":
         return C.collect_uniform(env, num_episodes, key), {}
@@ -550,6 +576,8 @@ def _trajectory_figure(env_name: str, env: Any, name: str, label: str, data, inf
         plots.spots_trajectories(env, view, path, title=title)
     elif env_name == "fetchslide":
         plots.fetchslide_puck_paths(env, view, path, title=title)
+    elif env_name == "scene":
+        plots.scene_observations(env, view, path, title=f"{env.scene.name}, {title}")
     else:
         if "box_contact_force" not in view.info:
             view.info["box_contact_force"] = 0 * view.obs[1:, :, 0]
@@ -723,7 +751,7 @@ def execute(plan: Plan) -> dict:
         "notes": plan.notes,
         "table1": {n: dict(zip(("mean", "std"), _spread(v)), values=v) for n, _, v in rows1},
         "table2": {n: dict(zip(("mean", "std"), _spread(v)), values=v) for n, _, v in rows2},
-        "per_collector": per, "timings": timings,
+        "per_collector": per, "timings": timings, "scene": plan.scene,
         "backend": jax.default_backend(), "jax_version": jax.__version__,
     }
     (plan.out / "results.json").write_text(json.dumps(results, indent=1))

@@ -99,11 +99,33 @@ def fetchslide_puck_paths(env: Any, rollout: Any, path: str | Path, count: int =
     return _save(fig, path)
 
 
+def scene_observations(env: Any, rollout: Any, path: str | Path, count: int = 5, title: str = "",
+                       max_dims: int = 8) -> Path:
+    """Each observation entry (up to ``max_dims``) of ``count`` episodes against time, one
+    panel per entry; the legend gives each episode's xi (any scene env)."""
+    obs = np.asarray(rollout.obs)  # (T+1, B, o)
+    xi = np.asarray(rollout.xi)
+    dims = min(obs.shape[-1], max_dims)
+    fig, axes = plt.subplots(dims, 1, figsize=(7, 1.6 * dims + 0.6), sharex=True, squeeze=False)
+    t = np.arange(obs.shape[0]) * env.dt
+    for b in range(min(count, obs.shape[1])):
+        label = "xi = " + ", ".join(f"{v:.3g}" for v in xi[b])
+        for d in range(dims):
+            axes[d, 0].plot(t, obs[:, b, d], color=f"C{b}", lw=1.0, label=label if d == 0 else None)
+    for d in range(dims):
+        axes[d, 0].set_ylabel(f"obs[{d}]")
+    axes[-1, 0].set_xlabel("time (s)")
+    axes[0, 0].legend(fontsize=6, loc="upper right")
+    axes[0, 0].set_title(title or f"{env.scene.name}: observations ({', '.join(env.xi_labels())})", fontsize=9)
+    return _save(fig, path)
+
+
 # Figure written by ``experiments.run`` for each environment: (file name, function).
 RUN_FIGURES = {
     "spots": ("trajectories.png", spots_trajectories),
     "findbox": ("ee_paths.png", findbox_ee_paths),
     "fetchslide": ("puck_paths.png", fetchslide_puck_paths),
+    "scene": ("observations.png", scene_observations),
 }
 
 

@@ -2,6 +2,7 @@
 
     python -m experiments.run --env spots [--method domain_curiosity] [--preset auto]
                               [--seed 0] [--out DIR] [--resume DIR]
+    python -m experiments.run --env scene --scene FILE.toml ...   (your own MJCF: docs/scene.md)
 
 Writes into the run directory: config.json, metrics.jsonl (one line per iteration),
 TensorBoard events (tb/), orbax checkpoints of the whole TrainState (checkpoints/),
@@ -31,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train an exploration policy with domain curiosity (or a baseline) and evaluate it.",
     )
     p.add_argument("--env", help="environment name (see envs.names()); required unless --resume")
+    p.add_argument("--scene", metavar="TOML", help="the scene file of --env scene (docs/scene.md)")
     p.add_argument("--method", default="domain_curiosity",
                    help=f"reward / collector: one of {', '.join(METHODS)} (default: domain_curiosity)")
     p.add_argument("--preset", default="auto",
@@ -76,7 +78,7 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
     """Validate everything and decide what to do; raises UsageError, writes nothing."""
     import envs
     from domcur_jax.train import METHODS, TrainConfig
-    from experiments.configs import presets
+    from experiments.configs import scene as scene_presets
 
     for name in ("iterations", "num_envs", "eval_episodes", "eval_steps", "checkpoint_every"):
         _positive("--" + name.replace("_", "-"), getattr(args, name))
@@ -92,18 +94,19 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
         env_name, preset_name, method = saved["env"], saved["preset"], saved["method"]
         seed, iterations = saved["seed"], args.iterations or saved["iterations"]
         num_envs = saved["train"]["num_envs"]
+        scene = args.scene or saved.get("env_overrides", {}).get("scene")
     else:
         if not args.env:
             raise UsageError(f"--env is required; allowed: {', '.join(envs.names())}")
         env_name, preset_name, method, seed = args.env, args.preset, args.method, args.seed
         num_envs, iterations = args.num_envs, args.iterations
-        out = None
+        out, scene = None, args.scene
     if env_name not in envs.names():
         raise UsageError(f"unknown environment {env_name!r}; allowed: {', '.join(envs.names())}")
     if method not in METHODS:
         raise UsageError(f"unknown method {method!r}; allowed: {', '.join(METHODS)}")
     try:
-        preset = presets.get(env_name, preset_name)
+        preset = scene_presets.preset_for(env_name, preset_name, scene)
     except ValueError as error:
         raise UsageError(str(error)) from None
     try:

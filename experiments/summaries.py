@@ -79,8 +79,26 @@ def fetchslide_summary(env: Any, rollout: Any) -> dict[str, Any]:
     }
 
 
+def scene_summary(env: Any, rollout: Any) -> dict[str, Any]:
+    """What any scene's data cover: ``obs_std_within_episode`` (per observation entry, the std
+    over an episode's steps, averaged over episodes: how much the collector moves each entry),
+    the mean control cost per step and the fraction of steps with a contact cost."""
+    obs = np.asarray(rollout.obs)  # (T+1, B, o)
+    contact = np.asarray(rollout.info["contact_cost"])  # (T, B)
+    return {
+        "scene": env.scene.name,
+        "xi_labels": list(env.xi_labels()),
+        "obs_std_within_episode": [float(v) for v in obs.std(axis=0).mean(axis=0)],
+        "mean_control_cost_per_step": float(np.mean(np.asarray(rollout.info["control_cost"]))),
+        "contact_step_fraction": float((contact > 0).mean()),
+        "episodes": int(obs.shape[1]),
+        "steps_per_episode": int(obs.shape[0] - 1),
+    }
+
+
 SUMMARIES: dict[str, Callable[[Any, Any], dict[str, Any]]] = {
     "spots": spots_summary,
     "findbox": findbox_summary,
     "fetchslide": fetchslide_summary,
+    "scene": scene_summary,
 }
