@@ -84,7 +84,9 @@ def _check_field(field: str, where: str, model: mjx.Model, mj_model: mujoco.MjMo
                          f"{', '.join(FIELD_KINDS)} (docs/scene.md)")
     allowed = settable_fields(model, mj_model, prefix)
     if field not in allowed:
-        raise SceneError(f"scene: {where}: unknown field {field!r}; float {prefix.rstrip('_')} fields: "
+        close = difflib.get_close_matches(field, allowed, n=1)
+        hint = f"did you mean {close[0]}? " if close else ""
+        raise SceneError(f"scene: {where}: unknown field {field!r}; {hint}float {prefix.rstrip('_')} fields: "
                          f"{', '.join(allowed) or 'none in this model'}")
     return prefix
 
