@@ -16,7 +16,7 @@
     </body>
   </worldbody>
   <actuator>
-    <motor name="torque" joint="hinge" ctrlrange="-2 2"/>
+    <motor name="torque" joint="hinge" ctrlrange="-3 3"/>
   </actuator>
   <sensor>
     <framepos name="tip_pos" objtype="site" objname="tip"/>
