@@ -29,7 +29,7 @@ def call(argv, capsys):
 @pytest.mark.parametrize(
     "argv, expected",
     [
-        (["--env", "nope"], "unknown environment 'nope'; allowed: fetchslide, findbox, spots"),
+        (["--env", "nope"], "unknown environment 'nope'; allowed: fetchslide, findbox, scene, spots"),
         (["--env", "spots", "--method", "greedy"], "unknown method 'greedy'; allowed: domain_curiosity, curiosity, random, task"),
         (["--env", "spots", "--preset", "huge"], "unknown preset 'huge'; allowed: auto, cpu, gpu"),
         (["--env", "spots", "--num-envs", "0"], "--num-envs must be a positive integer, got 0"),

@@ -43,8 +43,8 @@ def fake_run(path, **changes):
 @pytest.mark.parametrize(
     "argv, expected",
     [
-        ([], "--env is required; allowed: fetchslide, findbox, spots"),
-        (["--env", "nope"], "unknown environment 'nope'; allowed: fetchslide, findbox, spots"),
+        ([], "--env is required; allowed: fetchslide, findbox, scene, spots"),
+        (["--env", "nope"], "unknown environment 'nope'; allowed: fetchslide, findbox, scene, spots"),
         (["--env", "spots", "--preset", "huge"], "unknown preset 'huge'; allowed: auto, cpu, gpu"),
         (["--env", "spots", "--seeds", "0"], "--seeds must be a positive integer, got 0"),
         (["--env", "spots", "--episodes", "2"], "--episodes must be >= 4"),
