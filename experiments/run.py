@@ -2,6 +2,7 @@
 
     python -m experiments.run --env spots [--method domain_curiosity] [--preset auto]
                               [--seed 0 | --seeds 0 1 2 3] [--out DIR] [--resume DIR]
+    python -m experiments.run --env scene --scene FILE.toml ...   (your own MJCF: docs/scene.md)
 
 Writes into the run directory: config.json, metrics.jsonl (one line per iteration),
 TensorBoard events (tb/), orbax checkpoints of the whole TrainState (checkpoints/), a
@@ -63,6 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=_help_epilog(), formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--env", help=f"environment: one of {', '.join(envs.names())}; required unless --resume")
+    p.add_argument("--scene", metavar="TOML", help="the scene file of --env scene (docs/scene.md)")
     p.add_argument("--method",
                    help=f"reward / collector: one of {', '.join(METHODS)} (default: {DEFAULTS['method']})")
     p.add_argument("--preset",
@@ -174,7 +176,7 @@ def plan_from_args(args: argparse.Namespace) -> Plan | SeedsPlan:
 def _plan_new(args: argparse.Namespace) -> Plan | SeedsPlan:
     import envs
     from domcur_jax.train import METHODS, TrainConfig
-    from experiments.configs import presets
+    from experiments.configs import scene as scene_presets
 
     if not args.env:
         raise UsageError(f"--env is required; allowed: {', '.join(envs.names())}")
@@ -184,7 +186,7 @@ def _plan_new(args: argparse.Namespace) -> Plan | SeedsPlan:
     if method not in METHODS:
         raise UsageError(f"unknown method {method!r}; allowed: {', '.join(METHODS)}")
     try:
-        preset = presets.get(env_name, _given(args, "preset"))
+        preset = scene_presets.preset_for(env_name, _given(args, "preset"), args.scene)
         train_config = dataclasses.replace(preset.train, method=method,
                                            num_envs=args.num_envs or preset.train.num_envs)
     except (TypeError, ValueError) as error:
@@ -224,12 +226,12 @@ def _read_json(path: Path, what: str) -> dict:
 
 def _saved_run(out: Path) -> Plan:
     """The plan recorded in a run directory's config.json, to continue it."""
-    from experiments.configs import presets
+    from experiments.configs import scene as scene_presets
     from experiments.evaluate import train_config_from_record
 
     saved = _read_json(out / "config.json", "config.json")
     try:
-        preset = presets.get(saved["env"], saved["preset"])
+        preset = scene_presets.preset_for(saved["env"], saved["preset"], saved.get("env_overrides", {}).get("scene"))
         return Plan(
             env_name=saved["env"], preset_name=preset.name, description=preset.description,
             method=saved["method"], seed=int(saved["seed"]), iterations=int(saved["iterations"]),
@@ -247,7 +249,7 @@ def _saved_run(out: Path) -> Plan:
 
 def _check_resume_flags(args: argparse.Namespace, runs: list[Plan], is_batch: bool) -> None:
     """Flags that would change a recorded setting are refused: a resumed run is the same run."""
-    from experiments.configs import presets
+    from experiments.configs import scene as scene_presets
 
     run = runs[0]
     recorded = {
@@ -258,7 +260,7 @@ def _check_resume_flags(args: argparse.Namespace, runs: list[Plan], is_batch: bo
     }
     if args.preset is not None:
         try:
-            given = presets.get(run.env_name, args.preset).name
+            given = scene_presets.preset_for(run.env_name, args.preset, run.env_overrides.get("scene")).name
         except ValueError as error:
             raise UsageError(str(error)) from None
         if given != run.preset_name:
