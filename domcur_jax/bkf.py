@@ -58,6 +58,10 @@ class ModelConfig:
     learning_rate: float = 1e-3
     max_grad_norm: float = 1.0
     batch_pairs: int = 32  # pairs of same-xi episodes per model gradient step
+    # At most this many sequential gradient steps per model pass (None: no limit). Beyond
+    # it the batch grows instead (``config.model_schedule``), so that a GPU's thousands of
+    # episodes per iteration do not turn into a long chain of small steps.
+    max_steps_per_pass: int | None = 16
     num_beliefs: int = 128  # beliefs phi_t scored per pair (subsampled t; all if >= T+1)
     num_targets: int = 128  # target transitions per belief (subsampled n; all if >= T)
     belief_l2: float = 1e-3  # beta

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+import math
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -82,6 +83,7 @@ class TrainConfig:
         optional_positive = {
             "model_warmup_epochs": self.model_warmup_epochs,
             "model.causal_window": self.model.causal_window,
+            "model.max_steps_per_pass": self.model.max_steps_per_pass,
         }
         for name, value in optional_positive.items():
             if value is not None and (not isinstance(value, int) or value <= 0):
@@ -131,3 +133,23 @@ def make_model(env: Any, config: TrainConfig) -> bkf.BKF:
 def policy_input_size(env: Any, config: TrainConfig) -> int:
     extra = 2 * config.model.latent_size if config.policy_input == "state_belief" else 0
     return env.obs_size + extra
+
+
+class ModelSchedule(NamedTuple):
+    steps_per_pass: int  # sequential gradient steps per model pass
+    batch_pairs: int  # episode pairs per gradient step
+    learning_rate: float
+
+
+def model_schedule(config: TrainConfig) -> ModelSchedule:
+    """One model pass sees as many episode pairs as an iteration collects (num_envs / 2), in
+    ceil(pairs / model.batch_pairs) steps. Above model.max_steps_per_pass steps the batch
+    grows to keep that many steps, and the learning rate grows with the square root of the
+    batch (Adam's usual rule for a larger batch at a fixed number of samples)."""
+    m = config.model
+    pairs = config.num_envs // 2
+    steps = math.ceil(pairs / m.batch_pairs)
+    if m.max_steps_per_pass is None or steps <= m.max_steps_per_pass:
+        return ModelSchedule(steps, m.batch_pairs, m.learning_rate)
+    batch = math.ceil(pairs / m.max_steps_per_pass)
+    return ModelSchedule(m.max_steps_per_pass, batch, m.learning_rate * math.sqrt(batch / m.batch_pairs))

@@ -21,7 +21,8 @@ Choices where the paper is silent: the episode end is terminal for GAE (the beli
 resets, so information gain is bounded by the episode); rewards are divided by a
 running std of the discounted return; the policy sees the normalised state (or state
 and belief with ``policy_input="state_belief"``); one model *pass* is
-ceil(num_envs / 2 / model.batch_pairs) gradient steps, i.e. as many episodes as were
+ceil(num_envs / 2 / model.batch_pairs) gradient steps (at most model.max_steps_per_pass,
+with a larger batch beyond it: ``config.model_schedule``), i.e. as many episodes as were
 just collected; xi is sampled once per *pair* of episodes (env i and env i + num_envs/2),
 so that the model can be trained with context and targets from different episodes of
 the same xi (``domcur_jax.bkf``); each episode's xi is still a draw from p(xi); the
@@ -34,7 +35,6 @@ clip(u, -1, 1), the action that was applied (docs/tuning.md#findbox says why it 
 """
 from __future__ import annotations
 
-import math
 from typing import Any, Callable
 
 import jax
@@ -47,7 +47,7 @@ from domcur_jax import bkf, ppo, rewards
 from domcur_jax.buffer import EpisodeBuffer, device_memory_bytes, episode_bytes, fit_capacity
 from domcur_jax.collect import Rollout, finite_episodes, make_collect, mask_nonfinite
 from domcur_jax.config import (METHODS, MODEL_CONTEXTS, POLICY_INPUTS, PREDICTION_HEADS, ModelConfig, TrainConfig,
-                               make_model, policy_input_size)
+                               make_model, model_schedule, policy_input_size)
 from domcur_jax.normalizer import RunningStats
 
 __all__ = [
@@ -84,16 +84,18 @@ def buffer_capacity(env: Any, config: TrainConfig) -> tuple[int, str | None]:
 
 
 def make_model_update(
-    model: bkf.BKF, config: TrainConfig, optimizer: optax.GradientTransformation, steps_per_epoch: int
+    model: bkf.BKF, config: TrainConfig, optimizer: optax.GradientTransformation
 ) -> Callable[..., tuple[Any, Any, jax.Array]]:
     """``update(nets, opt_state, stats, buffer, iteration, key) -> (nets, opt_state, loss)``:
     Algorithm 1, line 17, ``model_epochs`` passes (``model_warmup_epochs`` in the warm-up)
     of Eq. 6 gradient steps on pairs sampled from the buffer."""
+    schedule = model_schedule(config)
     model_grad = jax.value_and_grad(
         lambda nets, stats, obs, actions, weights, key: bkf.batch_loss(
             model, config.model, bkf.ModelParams(nets=nets, stats=stats), obs, actions, weights, key),
         has_aux=True,
     )
+    steps_per_epoch = schedule.steps_per_pass
     steps = config.model_epochs * steps_per_epoch
     warmup_epochs = config.model_warmup_epochs
 
@@ -101,7 +103,7 @@ def make_model_update(
         def grad_step(carry, step_key):
             nets, opt_state = carry
             k_sample, k_loss = jax.random.split(step_key)
-            obs, actions, weights = buffer.sample(k_sample, config.model.batch_pairs)
+            obs, actions, weights = buffer.sample(k_sample, schedule.batch_pairs)
             (_, pred), grads = model_grad(nets, stats, obs, actions, weights, k_loss)
             updates, opt_state = optimizer.update(grads, opt_state, nets)
             return (optax.apply_updates(nets, updates), opt_state), pred
@@ -171,11 +173,9 @@ def make_train(
     collect = make_collect(env, config)
     policy_optimizer = ppo.make_optimizer(config.ppo)
     model_optimizer = optax.chain(
-        optax.clip_by_global_norm(config.model.max_grad_norm), optax.adam(config.model.learning_rate)
+        optax.clip_by_global_norm(config.model.max_grad_norm), optax.adam(model_schedule(config).learning_rate)
     )
-    model_update = make_model_update(
-        model, config, model_optimizer, math.ceil(config.num_envs / 2 / config.model.batch_pairs)
-    )
+    model_update = make_model_update(model, config, model_optimizer)
     input_size = policy_input_size(env, config)
     half = config.num_envs // 2
     # Both episodes of the first model_random_pairs pairs (see TrainConfig); none by default.
