@@ -3,8 +3,8 @@
     python benchmarks/findbox_model_probe.py [--prediction affine|mlp] [--context pair]
         [--pairs 32] [--steps 100] [--updates 1500] [--seed 0] [--json OUT.json]
 
-Collects episode pairs of one xi each with three scripted collectors (random Gaussian
-actions, random reach, reach into the box), trains the BKF on two thirds of the pairs with
+Collects episode pairs of one xi each with four scripted collectors (random Gaussian
+actions, random reach, reach into the table, reach into the box), trains the BKF on two thirds of the pairs with
 the findbox preset's model settings (the head and the loss context can be changed), and
 scores the held-out third with ``BKF.observe`` as Algorithm 1 does: per step eps_pre and
 r_cur = eps_pre - eps_post, averaged over three transition classes (robot-box contact,
@@ -33,6 +33,7 @@ from domcur_jax.evaluation import collectors
 from experiments.configs import presets
 
 TABLE_FORCE_TOL = 1e-6  # N; table contact = contact force beyond the box's
+TABLE_DEPTH = 0.02  # m below the table top: where the table-reach collector aims
 
 
 def collect_pairs(env, num_pairs: int, key: jax.Array, sigma: float) -> dict[str, dict[str, np.ndarray]]:
@@ -45,8 +46,12 @@ def collect_pairs(env, num_pairs: int, key: jax.Array, sigma: float) -> dict[str
     run_random = collectors.make_controller_collect(env, random_act, 2 * num_pairs)
     obs, actions, info = run_random(k_random, both, jnp.zeros(2 * num_pairs))
     data = {"random": (obs, actions, both, info)}
+    k_targets, k_table, k_table_run = jax.random.split(k_targets, 3)
     reach_targets = collectors.reach_targets(env, k_targets, 2 * num_pairs)
+    # Table reach: random reach targets TABLE_DEPTH under the table top, so the hand presses on it.
+    table_targets = collectors.reach_targets(env, k_table, 2 * num_pairs).at[:, 2].set(-TABLE_DEPTH)
     for name, targets, k in (("random_reach", reach_targets, k_reach),
+                             ("table_reach", table_targets, k_table_run),
                              ("box_reach", collectors.box_reach_targets(env, both), k_box)):
         ds, info = collectors.collect_reach(env, targets, both, k, return_info=True)
         data[name] = (ds.obs, ds.actions, ds.xi, info)
@@ -148,7 +153,7 @@ def main(argv: list[str] | None = None) -> dict:
     model = bkf.BKF.from_config(env.obs_size, env.action_size, config)
     k_data, k_model = jax.random.split(jax.random.PRNGKey(args.seed))
     data = collect_pairs(env, args.pairs, k_data, preset.train.random_action_std)
-    print(f"collected {3 * 2 * args.pairs} episodes in {time.time() - t0:.0f} s")
+    print(f"collected {len(data) * 2 * args.pairs} episodes in {time.time() - t0:.0f} s")
     held = args.pairs // 3
     train = {k: np.concatenate([d[k][held:] for d in data.values()]) for k in ("obs", "actions")}
     params = train_model(model, config, train["obs"], train["actions"], args.updates, k_model)

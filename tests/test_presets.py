@@ -6,7 +6,7 @@ from experiments.configs import presets
 
 
 # The scene env's presets come from its scene file (tests/test_scene.py).
-@pytest.mark.parametrize("env_name", [name for name in envs.names() if presets.available(name)])
+@pytest.mark.parametrize("env_name", presets.environments())
 @pytest.mark.parametrize("preset_name", ["cpu", "gpu"])
 def test_presets_build_their_environment_and_config(env_name, preset_name):
     preset = presets.get(env_name, preset_name)

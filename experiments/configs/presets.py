@@ -109,6 +109,11 @@ def _fetchslide(name: str) -> Preset:
 _BUILDERS = {"spots": _spots, "findbox": _findbox, "fetchslide": _fetchslide}
 
 
+def environments() -> tuple[str, ...]:
+    """The environments with built-in presets (a scene's presets come from its file)."""
+    return tuple(sorted(_BUILDERS))
+
+
 def get(env_name: str, preset: str = "auto") -> Preset:
     """The preset ``preset`` of ``env_name``; unknown names raise ValueError."""
     if preset not in PRESET_NAMES:
