@@ -70,7 +70,7 @@ def test_help_explains_every_option(capsys):
     for option in ("--env", "--method", "--preset", "--seed", "--out", "--resume", "--iterations",
                    "--num-envs", "--eval-episodes", "--eval-steps", "--checkpoint-every", "--seeds"):
         assert option in text
-    assert "environments: fetchslide, findbox, spots" in text
+    assert "environments: fetchslide, findbox, scene, spots" in text
     assert "methods: domain_curiosity, curiosity, random, task" in text
     assert "findbox: random, random_reach, curiosity, domain_curiosity, box_reach" in text  # collectors
 
