@@ -225,7 +225,7 @@ def _read_json(path: Path, what: str) -> dict:
 def _saved_run(out: Path) -> Plan:
     """The plan recorded in a run directory's config.json, to continue it."""
     from experiments.configs import presets
-    from experiments.evaluate import train_config_from_record
+    from experiments.runs_io import train_config_from_record
 
     saved = _read_json(out / "config.json", "config.json")
     try:

@@ -1,0 +1,144 @@
+"""One seed of the evaluation: fresh data from every collector, then, per collector and from
+scratch, the xi identifier (Table I), the next-state model (Table II) and, on spots, the exact
+Bayes posterior.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any, Mapping
+
+from experiments.collector_registry import Collect
+from experiments.eval_settings import TRAIN_FRACTION, Protocol
+
+# Per collector, one value per seed, in results.json's order.
+METRICS = ("xi_error_after", "mean_guess_error", "xi_error_vs_t", "next_state_error_after",
+           "next_state_error_vs_t", "bayes_loglik", "bayes_loglik_episode_std", "final_identifier_loss",
+           "final_next_state_loss", "identifier_best_step", "next_state_best_step")
+PHASES = ("collect_s", "bayes_s", "identifier_s", "next_state_s")
+
+
+@dataclasses.dataclass(frozen=True)
+class SeedResult:
+    per_collector: dict[str, dict[str, Any]]  # collector -> metric -> this seed's value
+    seconds: dict[str, float]  # wall time per phase (PHASES)
+
+
+def tasks_per_seed(protocol: Protocol) -> int:
+    """Progress steps of one seed: collect, identifier and next-state model per collector, Bayes once."""
+    return 3 * len(protocol.collectors) + (1 if protocol.bayes_ns else 0)
+
+
+def bayes_log_likelihoods(env: Any, data, ns, chunk: int = 512):
+    """(N, len(ns)) log p(xi_true | first n transitions) (``bayes_spots``), in chunks of episodes
+    (bounded memory); IndependentTransitions: n transitions are their 2n observations."""
+    import numpy as np
+
+    from domcur_jax.evaluation import bayes_spots
+    from domcur_jax.evaluation.collectors import IndependentTransitions
+
+    if isinstance(data, IndependentTransitions):
+        obs, counts = data.observations(), [2 * n - 1 for n in ns]  # obs[0 .. 2n-1]
+    else:
+        obs, counts = np.asarray(data.obs), list(ns)  # obs[0 .. n]
+    xi, n = np.asarray(data.xi), obs.shape[0]
+    chunk = min(chunk, n)
+    pad = -n % chunk
+    obs = np.concatenate([obs, np.repeat(obs[-1:], pad, axis=0)]) if pad else obs
+    xi = np.concatenate([xi, np.repeat(xi[-1:], pad, axis=0)]) if pad else xi
+    parts = [np.asarray(bayes_spots.log_likelihoods(env, obs[i:i + chunk], xi[i:i + chunk], counts))
+             for i in range(0, obs.shape[0], chunk)]
+    return np.concatenate(parts)[:n]
+
+
+def trajectory_figure(env_name: str, env: Any, label: str, data, info, path: Path) -> None:
+    """The first episodes (or 300 independent transitions) of one collector."""
+    from domcur_jax.evaluation.collectors import IndependentTransitions, rollout_view
+    from experiments import plots
+
+    count = min(5, data.num_episodes)
+    if isinstance(data, IndependentTransitions):
+        plots.spots_transitions(env, data.obs[:4], data.next_obs[:4], path, count=300,
+                                title=f"{label}: 300 independent transitions")
+        return
+    view = rollout_view(data.take(range(count)), {k: v[:count] for k, v in info.items()})
+    title = f"{label}: {count} episodes"
+    if env_name == "spots":
+        plots.spots_trajectories(env, view, path, title=title)
+    elif env_name == "fetchslide":
+        plots.fetchslide_puck_paths(env, view, path, title=title)
+    else:
+        if "box_contact_force" not in view.info:
+            view.info["box_contact_force"] = 0 * view.obs[1:, :, 0]
+        plots.findbox_ee_paths(env, view, path, title=f"{title} (x: first box contact)")
+
+
+def evaluate_seed(seed: int, protocol: Protocol, env: Any, collect: Mapping[str, Collect],
+                  labels: Mapping[str, str], bar: Any, figures: Path | None = None) -> SeedResult:
+    """Seed ``seed`` of the evaluation; ``bar`` is a tqdm bar advanced once per task, ``figures``
+    (if given) receives each collector's trajectory figure."""
+    import jax
+    import numpy as np
+
+    from domcur_jax.evaluation import sequence_models as sm
+    from domcur_jax.evaluation.collectors import truncate
+    from domcur_jax.evaluation.dataset import split
+
+    s = protocol.settings
+    seconds = dict.fromkeys(PHASES, 0.0)
+    per: dict[str, dict[str, Any]] = {name: {} for name in protocol.collectors}
+
+    @contextlib.contextmanager
+    def task(what: str, phase: str):
+        bar.set_postfix_str(f"seed {seed}: {what}")
+        t0 = time.time()
+        yield
+        seconds[phase] += time.time() - t0
+        bar.update(1)
+
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), 7)
+    data, info = {}, {}
+    for i, name in enumerate(protocol.collectors):
+        with task(f"collect {name}", "collect_s"):
+            data[name], info[name] = collect[name](env, s.episodes, jax.random.fold_in(key, i))
+    if figures is not None:
+        for name in protocol.collectors:
+            trajectory_figure(protocol.env_name, env, labels[name], data[name], info[name],
+                              figures / f"trajectories_{name}.png")
+    if protocol.bayes_ns:
+        with task("Bayes posterior", "bayes_s"):
+            for name in protocol.collectors:
+                ll = bayes_log_likelihoods(env, data[name], protocol.bayes_ns)
+                per[name]["bayes_loglik"] = [float(v) for v in ll.mean(axis=0)]
+                per[name]["bayes_loglik_episode_std"] = [float(v) for v in ll.std(axis=0)]
+    splits = {}
+    for i, name in enumerate(protocol.collectors):
+        d = truncate(data[name], s.sequence_steps)
+        splits[name] = split(d, TRAIN_FRACTION, jax.random.fold_in(jax.random.PRNGKey(seed), 1000 + i))
+    ref_test = splits[protocol.reference][1]
+    common = sm.delta_statistics(truncate(data[protocol.reference], s.sequence_steps))
+    id_config = sm.IdentifierConfig(steps=s.identifier_steps, batch_size=s.batch_size, seed=seed,
+                                    learning_rate=s.identifier_lr, input_noise=s.identifier_noise)
+    ns_config = sm.NextStateConfig(steps=s.next_state_steps, batch_size=s.batch_size, seed=seed,
+                                   learning_rate=s.next_state_lr)
+    for name in protocol.collectors:
+        train, held = splits[name]
+        rec = per[name]
+        with task(f"identifier on {name}", "identifier_s"):
+            ident = sm.train_identifier(train, id_config)
+            curve = np.asarray(sm.identification_error(ident, held))
+            rec["xi_error_vs_t"] = [float(v) for v in curve]
+            rec["xi_error_after"] = sm.error_after(curve, protocol.xi_after)
+            rec["mean_guess_error"] = sm.mean_prediction_error(train, held)
+            rec["final_identifier_loss"] = float(np.mean(np.asarray(ident.losses)[-20:]))
+            rec["identifier_best_step"] = ident.validation.best_step
+        with task(f"next-state model on {name}", "next_state_s"):
+            model = sm.train_next_state(train, ns_config)
+            curve = np.asarray(sm.next_state_error(model, ref_test, common, protocol.dims))
+            rec["next_state_error_vs_t"] = [float(v) for v in curve]
+            rec["next_state_error_after"] = sm.prediction_error_after(curve, protocol.pred_after)
+            rec["final_next_state_loss"] = float(np.mean(np.asarray(model.losses)[-20:]))
+            rec["next_state_best_step"] = model.validation.best_step
+    return SeedResult(per_collector=per, seconds=seconds)

@@ -1,0 +1,84 @@
+"""Sizes of an evaluation (``EvalSettings``, per env and preset) and what it measures (``Protocol``).
+
+Why the defaults are what they are: the docstring of ``experiments.evaluate``; what they cost
+and give: benchmarks/RESULTS.md, "The paper's evaluation on spots".
+"""
+from __future__ import annotations
+
+import dataclasses
+
+TRAIN_FRACTION = 0.8  # of each collector's episodes train the models; the rest are held out
+PREDICTION_AFTER = 50  # observed samples before the Table II next-state error
+XI_ERROR_AFTER = {"spots": 50, "fetchslide": 50, "findbox": 200}  # samples before the Table I xi error
+PAPER_ENV_NAMES = {"spots": "SpotsAndHoneypots", "fetchslide": "FetchSlide", "findbox": "PandaFindBox"}
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalSettings:
+    """Sizes of one evaluation."""
+
+    episodes: int  # per collector and seed
+    seeds: int
+    episode_length: int  # steps per collected episode
+    sequence_steps: int  # the first transitions of each episode the sequence models see
+    identifier_steps: int  # updates of each xi identifier
+    next_state_steps: int  # updates of each next-state model
+    batch_size: int  # episodes per update
+    identifier_lr: float = 3e-3
+    next_state_lr: float = 1e-3
+    identifier_noise: float = 0.0  # IdentifierConfig.input_noise (normalised units)
+
+
+def default_settings(env_name: str, preset: str) -> EvalSettings:
+    gpu = preset == "gpu"
+    if env_name == "spots":
+        if gpu:
+            return EvalSettings(episodes=8000, seeds=3, episode_length=500, sequence_steps=100,
+                                identifier_steps=3000, next_state_steps=2000, batch_size=256)
+        return EvalSettings(episodes=4800, seeds=2, episode_length=500, sequence_steps=100,
+                            identifier_steps=2000, next_state_steps=1000, batch_size=64)
+    if env_name == "fetchslide":
+        # The paper regularises the friction identifier with small Gaussian noise on the state
+        # (variance 4e-4); here 0.02 std on the normalised inputs.
+        if gpu:
+            return EvalSettings(episodes=8000, seeds=3, episode_length=50, sequence_steps=50,
+                                identifier_steps=3000, next_state_steps=2000, batch_size=256, identifier_noise=0.02)
+        return EvalSettings(episodes=64, seeds=2, episode_length=50, sequence_steps=50,
+                            identifier_steps=300, next_state_steps=300, batch_size=32, identifier_noise=0.02)
+    if gpu:
+        return EvalSettings(episodes=4000, seeds=3, episode_length=250, sequence_steps=250,
+                            identifier_steps=3000, next_state_steps=2000, batch_size=256)
+    return EvalSettings(episodes=16, seeds=2, episode_length=250, sequence_steps=250,
+                        identifier_steps=200, next_state_steps=200, batch_size=16)
+
+
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """What every seed of one evaluation measures, and on which data."""
+
+    env_name: str
+    collectors: tuple[str, ...]  # in table order
+    reference: str  # the collector whose held-out data test every next-state model
+    settings: EvalSettings
+    xi_after: int  # Table I: xi error after this many samples
+    pred_after: int  # Table II: next-state error after this many observed samples
+    dims: tuple[int, ...] | None  # state dimensions Table II scores (None: all)
+    bayes_ns: tuple[int, ...]  # spots: n of the Bayes log-likelihoods; empty elsewhere
+
+
+def make_protocol(env_name: str, collectors: list[str], reference: str, settings: EvalSettings) -> Protocol:
+    dims = None
+    if env_name == "fetchslide":  # the paper: friction moves only the puck
+        from envs import fetch_slide
+
+        dims = tuple(range(12))[fetch_slide.PUCK_POS] + tuple(range(12))[fetch_slide.PUCK_VEL]
+    bayes_ns: tuple[int, ...] = ()
+    if env_name == "spots":
+        from domcur_jax.evaluation import bayes_spots
+
+        bayes_ns = tuple(n for n in bayes_spots.DEFAULT_NS if n <= settings.episode_length)
+    return Protocol(
+        env_name=env_name, collectors=tuple(collectors), reference=reference, settings=settings,
+        xi_after=min(XI_ERROR_AFTER[env_name], settings.sequence_steps),
+        pred_after=min(PREDICTION_AFTER, settings.sequence_steps - 1), dims=dims, bayes_ns=bayes_ns,
+    )

@@ -1,0 +1,109 @@
+"""Reading ``experiments.run`` directories: the TrainConfig they record and the policy they hold.
+
+``read_run`` checks a directory without loading anything (bad input becomes one UsageError);
+``load_policy`` restores its latest TrainState.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+from experiments.cli import UsageError
+
+
+@dataclasses.dataclass
+class PolicyRun:
+    """One learned collector: where its run lives and, once restored, its TrainState."""
+
+    method: str
+    path: Path
+    config: Any = None  # TrainConfig
+    ts: Any = None  # TrainState, once loaded
+    trained_here: bool = False
+    run_plan: Any = None  # experiments.run.Plan for policies to train
+    warm_start: str | None = None  # whose model-only warm-up a policy trained here continued
+
+
+def _json_normal(x: Any) -> Any:
+    return json.loads(json.dumps(x))
+
+
+def train_config_from_record(record: dict):
+    """Rebuild the TrainConfig that experiments.run saved (``config.json["train"]``)."""
+    from domcur_jax.ppo import PPOConfig
+    from domcur_jax.train import ModelConfig, TrainConfig
+
+    tuples = lambda d: {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}  # noqa: E731
+    record = dict(record)
+    ppo = PPOConfig(**tuples(record.pop("ppo")))
+    model = ModelConfig(**tuples(record.pop("model")))
+    return TrainConfig(ppo=ppo, model=model, **tuples(record))
+
+
+def _saved_buffer_episodes(ckpt_dir: Path, step: int) -> int | None:
+    """Episodes in the checkpoint's model buffer (its capacity depends on the device it ran on)."""
+    import logging
+
+    absl_logger = logging.getLogger("absl")
+    level = absl_logger.level
+    absl_logger.setLevel(logging.ERROR)  # orbax warns about a metadata file it does not need here
+    try:
+        import orbax.checkpoint as ocp
+
+        meta = ocp.StandardCheckpointer().metadata((ckpt_dir / str(step) / "default").absolute())
+        tree = getattr(meta, "item_metadata", meta)
+        tree = getattr(tree, "tree", tree)
+        return 2 * int(tree["buffer"]["obs"].shape[0])
+    except Exception:  # metadata layout differs: fall back to this device's capacity
+        return None
+    finally:
+        absl_logger.setLevel(level)
+
+
+def read_run(path: Path, env_name: str, env_overrides: dict, allowed_methods: tuple[str, ...]) -> PolicyRun:
+    """Check a run directory (config.json, env, method, env set-up, a checkpoint); load nothing."""
+    from domcur_jax import checkpoint
+
+    config_path = path / "config.json"
+    if not config_path.is_file():
+        raise UsageError(f"--runs {path}: not a run directory (no config.json)")
+    try:
+        saved = json.loads(config_path.read_text())
+        run_env, method = saved["env"], saved["method"]
+    except (ValueError, KeyError, TypeError) as error:
+        raise UsageError(f"--runs {path}: unreadable config.json ({type(error).__name__}: {error})") from None
+    if run_env != env_name:
+        raise UsageError(f"--runs {path} is a {run_env!r} run, but --env is {env_name!r}")
+    if method not in allowed_methods:
+        raise UsageError(f"--runs {path} trained method {method!r}; for {env_name} the evaluated policies are: "
+                         f"{', '.join(allowed_methods)}")
+    overrides = saved.get("env_overrides", {})
+    if _json_normal(overrides) != _json_normal(env_overrides):
+        raise UsageError(f"--runs {path} was trained with env overrides {_json_normal(overrides)}, this evaluation "
+                         f"uses {_json_normal(env_overrides)} (the preset's)")
+    try:
+        config = train_config_from_record(saved["train"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise UsageError(f"--runs {path}: config.json's train section does not fit this version ({error})") from None
+    if checkpoint.trained_state_dir(path) is None:
+        raise UsageError(f"--runs {path}: no checkpoint in {path / 'checkpoints'} (nor a policy export in {path / 'policy'})")
+    return PolicyRun(method=method, path=path, config=config)
+
+
+def load_policy(run: PolicyRun, env_name: str, env_overrides: dict) -> PolicyRun:
+    """Restore the run's latest TrainState (raises domcur_jax.checkpoint.CheckpointError)."""
+    import jax
+
+    import envs
+    from domcur_jax import checkpoint
+    from domcur_jax.train import buffer_capacity, make_train
+
+    env = envs.make(env_name, **env_overrides)
+    ckpt_dir = checkpoint.trained_state_dir(run.path)  # full checkpoints, or else the lean policy export
+    step = checkpoint.latest_step(ckpt_dir)
+    capacity = _saved_buffer_episodes(ckpt_dir, step) or buffer_capacity(env, run.config)[0]
+    init_fn, _ = make_train(env, run.config, buffer_episodes=capacity)
+    run.ts = checkpoint.restore(ckpt_dir, init_fn(jax.random.PRNGKey(0)))
+    return run
