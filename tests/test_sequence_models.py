@@ -4,6 +4,8 @@ Synthetic identifiable dynamics: s' = s + dt * xi * a + noise, xi ~ U(-1, 1)^2, 
 random sign and magnitude in [0.5, 1.5]. With noise comparable to the signal one transition
 says little about xi and the history says a lot, so errors must fall with t.
 """
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -117,27 +119,46 @@ def test_configs_refuse_nonsense():
         sm.IdentifierConfig(pre_hidden=(16, 0))
 
 
-def test_validation_keeps_the_best_update_instead_of_the_overfitted_last_one():
-    # xi shuffled across episodes: the transitions say nothing about it, so all an identifier
-    # can learn is noise. Trained long on few episodes, the last update overfits (held-out
-    # error above the mean guess); the validation split must pick an earlier, better update.
-    data = synthetic(96, t=10, seed=3)
-    data = data.replace(xi=np.random.default_rng(4).permutation(np.asarray(data.xi)))
+def _overfit_case(kind):
+    """(data, config, train, held-out error) where training long on few episodes fits noise."""
+    if kind == "identifier":
+        # xi shuffled across episodes: the transitions say nothing about it, all there is to learn is noise
+        data = synthetic(96, t=10, seed=3)
+        data = data.replace(xi=np.random.default_rng(4).permutation(np.asarray(data.xi)))
+        config = sm.IdentifierConfig(pre_hidden=(32, 32, 32), post_hidden=(32, 32), steps=600, learning_rate=1e-2,
+                                     eval_every=25, validation_fraction=0.25)
+        return data, config, sm.train_identifier, lambda m, ds: float(np.mean(sm.identification_error(m, ds)))
+    # next state: transition noise 6x the signal, so the history says little and the net memorises noise
+    data = synthetic(48, t=10, noise=0.6, seed=3)
+    config = sm.NextStateConfig(pre_hidden=(64,), lstm_size=32, post_hidden=(64, 64), steps=600, learning_rate=1e-2,
+                                eval_every=25, validation_fraction=0.25)
+    return data, config, sm.train_next_state, lambda m, ds: float(np.mean(sm.next_state_error(m, ds)))
+
+
+@pytest.mark.parametrize("kind", ["identifier", "next_state"])
+def test_early_stopping_keeps_a_better_update_than_the_last(kind):
+    data, config, train_fn, held_out_error = _overfit_case(kind)
     train, held = split(data, 0.5, jax.random.PRNGKey(1))
-    base = dict(pre_hidden=(32, 32, 32), post_hidden=(32, 32), steps=600, learning_rate=1e-2, eval_every=25)
-    last = sm.train_identifier(train, sm.IdentifierConfig(validation_fraction=0.0, **base))
-    chosen = sm.train_identifier(train, sm.IdentifierConfig(validation_fraction=0.25, **base))
-    guess = sm.mean_prediction_error(train, held)
-    last_error = float(np.mean(sm.identification_error(last, held)))
-    chosen_error = float(np.mean(sm.identification_error(chosen, held)))
-    assert last_error > 1.1 * guess  # the failure this guards against happens here
-    assert chosen_error < last_error
-    assert chosen_error < 1.05 * guess
-    # The record: no validation -> the last update; with it -> the argmin of the losses.
-    assert last.validation.best_step == 600 and last.validation.steps.size == 0
-    v = chosen.validation
-    assert list(np.asarray(v.steps)) == list(range(0, 601, 25))
-    assert v.best_step == int(np.asarray(v.steps)[np.argmin(np.asarray(v.losses))]) < 600
+    best = train_fn(train, config)
+    last = train_fn(train, dataclasses.replace(config, keep_best=False))
+    # One run twice (same holdout, same updates): only the returned parameters differ.
+    np.testing.assert_array_equal(best.losses, last.losses)
+    np.testing.assert_array_equal(best.validation.losses, last.validation.losses)
+    v = best.validation
+    assert list(np.asarray(v.steps)) == list(range(0, config.steps + 1, config.eval_every))
+    assert v.best_step == int(np.asarray(v.steps)[np.argmin(np.asarray(v.losses))]) < config.steps
+    assert last.validation.best_step == config.steps
+    best_error, last_error = held_out_error(best, held), held_out_error(last, held)
+    assert best_error < 0.95 * last_error, (best_error, last_error)
+    if kind == "identifier":  # overfitted, the last update is worse than no data; the kept one is not
+        guess = sm.mean_prediction_error(train, held)
+        assert last_error > 1.1 * guess and best_error < 1.05 * guess, (best_error, last_error, guess)
+
+
+def test_without_validation_the_last_update_is_kept():
+    config = sm.IdentifierConfig(pre_hidden=(8,), post_hidden=(8,), steps=3, validation_fraction=0.0)
+    trained = sm.train_identifier(synthetic(8, t=4), config)
+    assert trained.validation.best_step == 3 and trained.validation.steps.size == 0
 
 
 def test_validation_fraction_is_checked():

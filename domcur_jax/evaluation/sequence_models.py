@@ -29,15 +29,16 @@ Shared choices:
   (decoupled weight decay on all parameters, ``weight_decay=0`` by default). Minibatches of
   ``batch_size`` episodes without replacement, the whole set if it is smaller; optional
   Gaussian ``input_noise`` (std in normalised input units) on the inputs while training only.
-- Model selection: ``validation_fraction`` (0.1 by default) of the episodes given for
-  training are held back (a fixed random choice from ``seed``) and never trained on; every
-  ``eval_every`` updates and after the last one the loss on them (no input noise) is
-  computed, and the parameters with the lowest such loss are returned (``best_step``).
-  Without it a model trained long on data that carry little information about its target
-  fits noise: measured on the H200, a findbox identifier trained on random-action data
-  ended *worse* than always answering the mean xi (0.256 m against 0.212 m). The
-  normalisation statistics use all the given episodes. ``validation_fraction=0`` returns
-  the parameters after the last update.
+- Model selection (early stopping): ``validation_fraction`` (0.2 by default) of the episodes
+  given for training are held back, by episode (a fixed random choice from ``seed``), and
+  never trained on; every ``eval_every`` updates and after the last one the loss on them (no
+  input noise) is computed, and the parameters with the lowest such loss are returned
+  (``Validation.best_step``: the update count kept). Without it a model trained long on data
+  that carry little information about its target fits noise and can end worse than always
+  answering the mean xi (benchmarks/RESULTS.md, "The paper's evaluation on findbox"). The
+  normalisation statistics use all the given episodes. ``keep_best=False`` returns the last
+  update's parameters of the same run (to compare); ``validation_fraction=0`` trains on every
+  episode and returns the last update's parameters.
 - Reported errors are weighted means over the evaluation episodes with their dataset weights
   (plain means for the default weights of one).
 """
@@ -77,8 +78,9 @@ class _SequenceModelConfig:
     input_noise: float = 0.0  # std of Gaussian noise on the normalised inputs (training only)
     max_grad_norm: float = 1.0
     seed: int = 0
-    validation_fraction: float = 0.1  # of the training episodes, held back to pick the best update
+    validation_fraction: float = 0.2  # of the training episodes, held back to pick the best update
     eval_every: int = 100  # updates between validation losses
+    keep_best: bool = True  # False: the last update's parameters (validation still recorded)
 
     def __post_init__(self):
         object.__setattr__(self, "pre_hidden", tuple(self.pre_hidden))
@@ -241,7 +243,7 @@ def _fit(
 ) -> tuple[Any, np.ndarray, Validation]:
     """``config.steps`` jitted minibatch updates of ``loss_fn(params, batch, weights, key)``
     (``key=None``: evaluation, no input noise) on all but the validation episodes; returns the
-    parameters of the update with the lowest validation loss."""
+    parameters of the update with the lowest validation loss (the last ones if not ``keep_best``)."""
     from tqdm import tqdm
 
     tx = optax.chain(
@@ -291,7 +293,7 @@ def _fit(
             if progress and (step % 50 == 0 or step == config.steps - 1):
                 bar.set_postfix(loss=f"{float(loss):.4f}")
             bar.update(1)
-    if validating:
+    if validating and config.keep_best:
         _, best_step, params = best
     else:
         best_step = config.steps
