@@ -25,9 +25,10 @@ What it does
      the reference data's Delta s statistics (``delta_statistics`` of the seed's reference data,
      one scale for every collector). FetchSlide scores the puck's position and velocity only (the
      paper: friction moves nothing else); spots and findbox every state dimension.
-   - both sequence models keep the parameters of the update with the lowest loss on 10 % of
-     their train split, held back from training (``sequence_models``, "Model selection");
-     ``results.json`` records that update per collector and seed (``*_best_step``);
+   - both sequence models stop early: they keep the parameters of the update with the lowest
+     loss on 20 % of their train split's episodes, held back from training (``sequence_models``,
+     "Model selection"); the tables' "updates kept" column and ``results.json``
+     (``updates_kept``, ``per_collector.*_best_step``) give that update count per seed;
    - spots only: the exact Bayes posterior (``bayes_spots``) gives mean log p(xi_true | first n
      transitions), n in {10, 20, 50, 100, 200, 500}, on 500-step episodes.
 3. **Outputs** in OUT: ``table1_xi_error.{md,csv}``, ``table2_next_state.{md,csv}`` (mean ± std
@@ -334,7 +335,9 @@ def write_outputs(plan: Plan, protocol: Protocol, labels: dict[str, str], per: d
         plan.out / "table1_xi_error", f"Table I: xi prediction error after {xi_after} samples",
         f"{env_title}", rows1, "xi_error_after", xi_after,
         note=f"held-out episodes ({1 - TRAIN_FRACTION:.0%}); identifier trained on the first {s.sequence_steps} "
-             f"transitions of {round(TRAIN_FRACTION * s.episodes)} episodes, {s.identifier_steps} updates")
+             f"transitions of {round(TRAIN_FRACTION * s.episodes)} episodes, {s.identifier_steps} updates, keeping "
+             f"the best on a validation split",
+        kept={n: per[n]["identifier_best_step"] for n in names}, kept_of=s.identifier_steps)
     rows2 = [(n, labels[n] + (" (reference)" if n == reference and "reference" not in labels[n] else ""),
               per[n]["next_state_error_after"]) for n in names]
     dims_note = "puck position and velocity" if protocol.dims else "all state dimensions"
@@ -343,7 +346,8 @@ def write_outputs(plan: Plan, protocol: Protocol, labels: dict[str, str], per: d
         f"Table II: next-state prediction error after observing {pred_after} samples",
         f"{env_title}", rows2, "next_state_error_after", pred_after,
         note=f"tested on the {labels[reference]} held-out data; squared error of Delta s in units of the reference "
-             f"data's Delta s std, mean over {dims_note}")
+             f"data's Delta s std, mean over {dims_note}",
+        kept={n: per[n]["next_state_best_step"] for n in names}, kept_of=s.next_state_steps)
     markdown = [table1, table2]
     curves_xi = {labels[n]: (np.arange(1, s.sequence_steps + 1), *_curve_stats(per[n]["xi_error_vs_t"])) for n in names}
     plots.error_curves(curves_xi, plan.out / "xi_error_vs_t.png", "transitions seen", "mean ||xi_hat - xi||",
@@ -373,8 +377,11 @@ def write_outputs(plan: Plan, protocol: Protocol, labels: dict[str, str], per: d
         "policies": {m: {"run": str(p.path), "trained_here": p.trained_here, "warm_start": p.warm_start,
                          "iteration": int(jax.device_get(p.ts.iteration))} for m, p in plan.policies.items()},
         "notes": plan.notes,
-        "table1": {n: dict(zip(("mean", "std"), tables.spread(v)), values=v) for n, _, v in rows1},
-        "table2": {n: dict(zip(("mean", "std"), tables.spread(v)), values=v) for n, _, v in rows2},
+        "table1": {n: dict(zip(("mean", "std"), tables.spread(v)), values=v,
+                           **({"updates_kept": per[n]["identifier_best_step"]} if n in per else {}))
+                   for n, _, v in rows1},
+        "table2": {n: dict(zip(("mean", "std"), tables.spread(v)), values=v,
+                           updates_kept=per[n]["next_state_best_step"]) for n, _, v in rows2},
         "per_collector": per, "timings": timings,
         "backend": jax.default_backend(), "jax_version": jax.__version__,
     }

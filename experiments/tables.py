@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 Row = tuple[str, str, Sequence[float]]
 
@@ -28,21 +28,34 @@ def _csv_values(values) -> str:
 
 
 def write_table(path_stem: Path, title: str, column: str, rows: list[Row], metric: str, n: int,
-                note: str = "") -> str:
-    """Markdown (returned and written to .md) and CSV of one metric, one row per collector."""
+                note: str = "", kept: Mapping[str, Sequence[int]] | None = None, kept_of: int = 0) -> str:
+    """Markdown (returned and written to .md) and CSV of one metric, one row per collector.
+
+    ``kept`` (collector -> per-seed update counts of the models behind the values, out of
+    ``kept_of``) adds a column; rows without an entry leave it empty."""
     seeds = len(rows[0][2]) if rows else 0
-    lines = [f"### {title}", "", f"| Method | {column} |", "|---|---|"]
-    for _, label, values in rows:
-        lines.append(f"| {label} | {_fmt(*spread(values))} |")
+    header, rule = f"| Method | {column} |", "|---|---|"
+    if kept is not None:
+        header, rule = header + f" updates kept (of {kept_of}) |", rule + "---|"
+    lines = [f"### {title}", "", header, rule]
+    for name, label, values in rows:
+        line = f"| {label} | {_fmt(*spread(values))} |"
+        if kept is not None:
+            line += f" {', '.join(map(str, kept[name])) if name in kept else '-'} |"
+        lines.append(line)
     lines += ["", f"mean ± std over {seeds} seed(s) (std with ddof=1){'; ' + note if note else ''}", ""]
     markdown = "\n".join(lines)
     path_stem.with_suffix(".md").write_text(markdown)
     with open(path_stem.with_suffix(".csv"), "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["collector", "label", "metric", "n", "mean", "std", "seeds", "values"])
+        writer.writerow(["collector", "label", "metric", "n", "mean", "std", "seeds", "values"]
+                        + (["updates_kept"] if kept is not None else []))
         for name, label, values in rows:
             mean, std = spread(values)
-            writer.writerow([name, label, metric, n, f"{mean:.6g}", f"{std:.6g}", len(values), _csv_values(values)])
+            row = [name, label, metric, n, f"{mean:.6g}", f"{std:.6g}", len(values), _csv_values(values)]
+            if kept is not None:
+                row.append(";".join(map(str, kept.get(name, ()))))
+            writer.writerow(row)
     return markdown
 
 
