@@ -172,12 +172,17 @@ def test_end_to_end_spots_writes_tables_figures_and_results(evaluated):
         t1 = results["table1"][name]
         assert t1["mean"] == pytest.approx(np.mean(rec["xi_error_after"]))
         assert t1["std"] == pytest.approx(np.std(rec["xi_error_after"], ddof=1))
+        # the update count each model kept (early stopping), per seed, out of --evaluator-steps 3
+        assert t1["updates_kept"] == rec["identifier_best_step"] and all(0 <= k <= 3 for k in t1["updates_kept"])
+        assert results["table2"][name]["updates_kept"] == rec["next_state_best_step"]
     # the Bayes posterior learns from Uniform data: more samples, more log-likelihood
     uniform = np.mean(results["per_collector"]["uniform"]["bayes_loglik"], axis=0)
     assert uniform[-1] > uniform[0]
     rows = list(csv.DictReader(open(out / "table1_xi_error.csv")))
     assert [r["collector"] for r in rows] == names + ["mean_guess"]
     assert all(r["seeds"] == "2" and len(r["values"].split(";")) == 2 for r in rows)
+    assert all(len(r["updates_kept"].split(";")) == 2 for r in rows if r["collector"] != "mean_guess")
+    assert "updates kept (of 3)" in (out / "table1_xi_error.md").read_text()
     md = (out / "table2_next_state.md").read_text()
     assert "| Uniform (reference) |" in md and "| Domain curiosity |" in md and "±" in md
 
