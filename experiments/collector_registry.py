@@ -12,7 +12,7 @@ from typing import Any, Callable, Mapping
 # The learned collectors, in the order they are trained (curiosity reuses domain curiosity's warm-up).
 POLICY_METHODS = ("domain_curiosity", "curiosity", "task")
 # The collector whose held-out data every next-state model is tested on (Table II).
-REFERENCE = {"spots": "uniform", "fetchslide": "task", "findbox": "box_reach"}
+REFERENCE = {"spots": "uniform", "fetchslide": "task", "findbox": "box_reach", "scene": "random"}
 Collect = Callable[[Any, int, Any], tuple[Any, dict]]
 
 
@@ -89,6 +89,12 @@ REGISTRY: dict[str, dict[str, CollectorEntry]] = {
         "curiosity": _policy("curiosity", "Curiosity"),
         "domain_curiosity": _policy("domain_curiosity", "Domain curiosity"),
         "box_reach": _fixed("Reach into box (reference, knows xi)", "collect_box_reach"),
+    },
+    # A user's scene (--env scene --scene FILE.toml) has no task or hand-made policy: random is the reference.
+    "scene": {
+        "random": _random("Random"),
+        "curiosity": _policy("curiosity", "Curiosity"),
+        "domain_curiosity": _policy("domain_curiosity", "Domain curiosity"),
     },
 }
 

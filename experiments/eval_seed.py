@@ -69,6 +69,8 @@ def trajectory_figure(env_name: str, env: Any, label: str, data, info, path: Pat
         plots.spots_trajectories(env, view, path, title=title)
     elif env_name == "fetchslide":
         plots.fetchslide_puck_paths(env, view, path, title=title)
+    elif env_name == "scene":
+        plots.scene_observations(env, view, path, title=f"{env.scene.name}, {title}")
     else:
         if "box_contact_force" not in view.info:
             view.info["box_contact_force"] = 0 * view.obs[1:, :, 0]

@@ -9,8 +9,9 @@ import dataclasses
 
 TRAIN_FRACTION = 0.8  # of each collector's episodes train the models; the rest are held out
 PREDICTION_AFTER = 50  # observed samples before the Table II next-state error
-XI_ERROR_AFTER = {"spots": 50, "fetchslide": 50, "findbox": 200}  # samples before the Table I xi error
-PAPER_ENV_NAMES = {"spots": "SpotsAndHoneypots", "fetchslide": "FetchSlide", "findbox": "PandaFindBox"}
+XI_ERROR_AFTER = {"spots": 50, "fetchslide": 50, "findbox": 200, "scene": 50}  # samples before the Table I xi error
+PAPER_ENV_NAMES = {"spots": "SpotsAndHoneypots", "fetchslide": "FetchSlide", "findbox": "PandaFindBox",
+                   "scene": "Scene"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +51,28 @@ def default_settings(env_name: str, preset: str) -> EvalSettings:
                             identifier_steps=3000, next_state_steps=2000, batch_size=256)
     return EvalSettings(episodes=16, seeds=2, episode_length=250, sequence_steps=250,
                         identifier_steps=200, next_state_steps=200, batch_size=16)
+
+
+def scene_settings(scene: str, preset: str, episode_length: int) -> EvalSettings:
+    """Sizes for a scene env: a generic base (episodes of the scene's length, the sequence
+    models on the first 100 transitions) with the scene file's [evaluate.<preset>] applied.
+    Raises UsageError for fields EvalSettings does not have."""
+    from experiments.cli import UsageError
+    from experiments.configs import scene as scene_presets
+
+    if preset == "gpu":
+        base = EvalSettings(episodes=4000, seeds=3, episode_length=episode_length,
+                            sequence_steps=min(100, episode_length), identifier_steps=3000, next_state_steps=2000,
+                            batch_size=256)
+    else:
+        base = EvalSettings(episodes=512, seeds=2, episode_length=episode_length,
+                            sequence_steps=min(100, episode_length), identifier_steps=1000, next_state_steps=500,
+                            batch_size=64)
+    overrides = scene_presets.evaluation_overrides(scene, preset)
+    try:
+        return dataclasses.replace(base, **overrides)
+    except TypeError as error:
+        raise UsageError(f"{scene}: [evaluate.{preset}]: {error}") from None
 
 
 @dataclasses.dataclass(frozen=True)

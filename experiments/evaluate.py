@@ -1,6 +1,7 @@
 """Reproduce the paper's evaluation (Tables I and II, the Bayes figure) for one env.
 
-    python -m experiments.evaluate --env {spots,fetchslide,findbox} [--runs DIR ...] [--seeds K]
+    python -m experiments.evaluate --env {spots,fetchslide,findbox,scene} [--scene FILE.toml]
+                                   [--runs DIR ...] [--seeds K]
                                    [--out DIR] [--preset auto|cpu|gpu] [--episodes N]
                                    [--collectors NAME ...] [--evaluator-steps K]
                                    [--episode-length T] [--train-iterations N] [--train-num-envs N]
@@ -41,6 +42,7 @@ Collectors (``--collectors`` picks a subset; the reference is required)
   spots:      domain_curiosity, curiosity, random_1, random_5, random_10, random_20, uniform
   fetchslide: domain_curiosity, curiosity, random, task
   findbox:    domain_curiosity, curiosity, random, random_reach, box_reach
+  scene:      domain_curiosity, curiosity, random (a user's scene, --scene FILE.toml: random is the reference)
 (random = Gaussian actions; spots sigma in {1, 5, 10, 20}, the others the preset's
 ``random_action_std``.)
 
@@ -90,9 +92,13 @@ from experiments import tables
 from experiments.cli import ArgumentParser, UsageError, run_main
 from experiments.eval_settings import (
     PAPER_ENV_NAMES, PREDICTION_AFTER, TRAIN_FRACTION, XI_ERROR_AFTER, EvalSettings, Protocol, default_settings,
-    make_protocol,
+    make_protocol, scene_settings,
 )
-from experiments.runs_io import PolicyRun, load_policy, read_run, train_config_from_record  # noqa: F401 (re-export)
+from experiments import runs_io
+from experiments.runs_io import PolicyRun, load_policy, read_run
+
+# Re-exported: callers (tests, older scripts) import it from here; it lives in runs_io.
+train_config_from_record = runs_io.train_config_from_record
 
 REFERENCE = registry.REFERENCE
 # (name, label) per env in table order; experiments.run's --help lists them.
@@ -107,7 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Collect data with every collector, train the xi identifier and the next-state model on it, "
                     "and write the paper's Tables I/II and figures.",
     )
-    p.add_argument("--env", help="environment: spots, fetchslide or findbox (required)")
+    p.add_argument("--env", help="environment: spots, fetchslide, findbox or scene (required)")
+    p.add_argument("--scene", metavar="TOML", help="the scene file of --env scene (docs/scene.md)")
     p.add_argument("--runs", nargs="+", metavar="DIR",
                    help="experiments.run directories with trained policies (domain_curiosity, curiosity; fetchslide "
                         "also task); methods not given are trained here under OUT/runs")
@@ -137,6 +144,7 @@ class Plan:
     env_overrides: dict
     notes: list[str]
     random_action_std: float  # of the ``random`` collectors without a sigma of their own
+    scene: str | None = None  # the scene file of --env scene
 
 
 # --- planning ----------------------------------------------------------------------------
@@ -147,8 +155,16 @@ def _positive(name: str, value: int | None) -> None:
         raise UsageError(f"{name} must be a positive integer, got {value}")
 
 
-def _settings(args: argparse.Namespace, env_name: str, preset_name: str) -> EvalSettings:
-    base = default_settings(env_name, preset_name)
+def _settings(args: argparse.Namespace, env_name: str, preset: Any) -> EvalSettings:
+    from experiments.configs import scene as scene_presets
+
+    if env_name == scene_presets.SCENE_ENV:
+        import envs
+
+        scene_length = envs.make(env_name, **preset.env_overrides).episode_length
+        base = scene_settings(args.scene, preset.name, scene_length)
+    else:
+        base = default_settings(env_name, preset.name)
     settings = dataclasses.replace(
         base,
         episodes=args.episodes or base.episodes,
@@ -236,7 +252,7 @@ def _policies(args: argparse.Namespace, env_name: str, preset: Any, collectors: 
 def plan_from_args(args: argparse.Namespace) -> Plan:
     """Validate everything, check and restore --runs; raises UsageError and writes nothing."""
     import envs
-    from experiments.configs import presets
+    from experiments.configs import scene as scene_presets
 
     if not args.env:
         raise UsageError(f"--env is required; allowed: {', '.join(sorted(registry.REGISTRY))}")
@@ -246,12 +262,12 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
         raise UsageError(f"{'no evaluation defined for' if known else 'unknown'} environment {env_name!r}; "
                          f"allowed: {', '.join(sorted(registry.REGISTRY))}")
     try:
-        preset = presets.get(env_name, args.preset)
+        preset = scene_presets.preset_for(env_name, args.preset, args.scene)
     except ValueError as error:
         raise UsageError(str(error)) from None
     for name in ("seeds", "episodes", "evaluator_steps", "episode_length", "train_iterations", "train_num_envs"):
         _positive("--" + name.replace("_", "-"), getattr(args, name))
-    settings = _settings(args, env_name, preset.name)
+    settings = _settings(args, env_name, preset)
     collectors = _collectors(args.collectors, env_name)
     notes = _short_episode_notes(env_name, settings.sequence_steps)
     env_overrides = dict(preset.env_overrides)
@@ -263,7 +279,7 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
     policies = _policies(args, env_name, preset, collectors, out, env_overrides, notes)
     return Plan(env_name=env_name, preset_name=preset.name, settings=settings, out=out, collectors=collectors,
                 policies=policies, env_overrides=env_overrides, notes=notes,
-                random_action_std=preset.train.random_action_std)
+                random_action_std=preset.train.random_action_std, scene=args.scene)
 
 
 # --- execution -----------------------------------------------------------------------------
@@ -382,7 +398,7 @@ def write_outputs(plan: Plan, protocol: Protocol, labels: dict[str, str], per: d
                    for n, _, v in rows1},
         "table2": {n: dict(zip(("mean", "std"), tables.spread(v)), values=v,
                            updates_kept=per[n]["next_state_best_step"]) for n, _, v in rows2},
-        "per_collector": per, "timings": timings,
+        "per_collector": per, "timings": timings, "scene": plan.scene,
         "backend": jax.default_backend(), "jax_version": jax.__version__,
     }
     (plan.out / "results.json").write_text(json.dumps(results, indent=1))

@@ -17,6 +17,8 @@ from experiments.runs_io import PolicyRun, load_policy
 def training_plan(env_name: str, method: str, preset: Any, out: Path, iterations: int | None = None,
                   num_envs: int | None = None):
     """The run plan of ``method`` with ``preset`` (seed 0) into ``out``; None keeps the preset's size.
+    A scene's preset (``configs.scene.preset_for``) carries its file in ``env_overrides["scene"]``,
+    so the policy trains on that scene, as ``experiments.run --scene FILE.toml`` would.
     Raises UsageError for settings the TrainConfig refuses."""
     from experiments import run
 

@@ -2,6 +2,7 @@
 
     python -m experiments.run --env spots [--method domain_curiosity] [--preset auto]
                               [--seed 0 | --seeds 0 1 2 3] [--out DIR] [--resume DIR]
+    python -m experiments.run --env scene --scene FILE.toml ...   (your own MJCF: docs/scene.md)
 
 Writes into the run directory: config.json, metrics.jsonl (one line per iteration),
 TensorBoard events (tb/), orbax checkpoints of the whole TrainState (checkpoints/), a
@@ -63,6 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=_help_epilog(), formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--env", help=f"environment: one of {', '.join(envs.names())}; required unless --resume")
+    p.add_argument("--scene", metavar="TOML", help="the scene file of --env scene (docs/scene.md)")
     p.add_argument("--method",
                    help=f"reward / collector: one of {', '.join(METHODS)} (default: {DEFAULTS['method']})")
     p.add_argument("--preset",
@@ -174,7 +176,7 @@ def plan_from_args(args: argparse.Namespace) -> Plan | SeedsPlan:
 def _plan_new(args: argparse.Namespace) -> Plan | SeedsPlan:
     import envs
     from domcur_jax.train import METHODS, TrainConfig
-    from experiments.configs import presets
+    from experiments.configs import scene as scene_presets
 
     if not args.env:
         raise UsageError(f"--env is required; allowed: {', '.join(envs.names())}")
@@ -184,7 +186,7 @@ def _plan_new(args: argparse.Namespace) -> Plan | SeedsPlan:
     if method not in METHODS:
         raise UsageError(f"unknown method {method!r}; allowed: {', '.join(METHODS)}")
     try:
-        preset = presets.get(env_name, _given(args, "preset"))
+        preset = scene_presets.preset_for(env_name, _given(args, "preset"), args.scene)
         train_config = dataclasses.replace(preset.train, method=method,
                                            num_envs=args.num_envs or preset.train.num_envs)
     except (TypeError, ValueError) as error:
@@ -224,12 +226,12 @@ def _read_json(path: Path, what: str) -> dict:
 
 def _saved_run(out: Path) -> Plan:
     """The plan recorded in a run directory's config.json, to continue it."""
-    from experiments.configs import presets
+    from experiments.configs import scene as scene_presets
     from experiments.runs_io import train_config_from_record
 
     saved = _read_json(out / "config.json", "config.json")
     try:
-        preset = presets.get(saved["env"], saved["preset"])
+        preset = scene_presets.preset_for(saved["env"], saved["preset"], saved.get("env_overrides", {}).get("scene"))
         return Plan(
             env_name=saved["env"], preset_name=preset.name, description=preset.description,
             method=saved["method"], seed=int(saved["seed"]), iterations=int(saved["iterations"]),
@@ -247,7 +249,7 @@ def _saved_run(out: Path) -> Plan:
 
 def _check_resume_flags(args: argparse.Namespace, runs: list[Plan], is_batch: bool) -> None:
     """Flags that would change a recorded setting are refused: a resumed run is the same run."""
-    from experiments.configs import presets
+    from experiments.configs import scene as scene_presets
 
     run = runs[0]
     recorded = {
@@ -258,7 +260,7 @@ def _check_resume_flags(args: argparse.Namespace, runs: list[Plan], is_batch: bo
     }
     if args.preset is not None:
         try:
-            given = presets.get(run.env_name, args.preset).name
+            given = scene_presets.preset_for(run.env_name, args.preset, run.env_overrides.get("scene")).name
         except ValueError as error:
             raise UsageError(str(error)) from None
         if given != run.preset_name:
@@ -548,17 +550,27 @@ def _warmup_warning(plan: Plan) -> str | None:
             f"{warmup}): the evaluation shows the untrained initial policy")
 
 
-def _evaluate(plan: Plan, env: Any, collect: Callable, ts: Any, files: RunFiles, train_seconds: float) -> dict:
-    """Evaluate one run's policy on fresh episodes; writes summary.json and the figure."""
+def _evaluate(plan: Plan, env: Any, collect: Callable, ts: Any, files: RunFiles, train_seconds: float,
+              random_collect: Callable) -> dict:
+    """Evaluate one run's policy on fresh episodes, beside the random collector on the same
+    xi draws; writes summary.json and the figure."""
     import jax
+    import jax.numpy as jnp
     import numpy as np
 
+    from domcur_jax import rewards
     from experiments import plots
     from experiments.summaries import SUMMARIES
 
-    rollout = collect(ts, jax.random.fold_in(jax.random.PRNGKey(plan.seed), 10**6))
+    eval_key = jax.random.fold_in(jax.random.PRNGKey(plan.seed), 10**6)
+    rollout = collect(ts, eval_key)
+    c = plan.train_config
+    terms = rewards.method(plan.method).reward_terms(
+        rollout.eps_pre, rollout.eps_post, rollout.task_reward, rollout.control_cost, rollout.contact_cost,
+        c.curiosity_lambda, c.control_cost_coef, c.contact_cost_coef)
     summary: dict[str, Any] = {
         "env": plan.env_name, "method": plan.method, "preset": plan.preset_name,
+        "preset_description": plan.description,
         "seed": plan.seed, "iterations": plan.iterations, "train_seconds": round(train_seconds, 1),
         "eval_episodes": plan.eval_episodes,
         "nonfinite_episodes": int(ts.nonfinite_episodes),
@@ -569,6 +581,11 @@ def _evaluate(plan: Plan, env: Any, collect: Callable, ts: Any, files: RunFiles,
     if warning:
         summary["warning"] = warning
     summary.update(SUMMARIES[plan.env_name](env, rollout))
+    summary["eval_cost_shares"] = {k: float(v) for k, v in terms.cost_shares(jnp.ones_like(terms.signal)).items()}
+    if plan.method != "random" and plan.env_name in KEY_FIGURES:
+        key_figure = KEY_FIGURES[plan.env_name]
+        baseline = SUMMARIES[plan.env_name](env, random_collect(ts, eval_key))
+        summary[f"random_policy_{key_figure}"] = baseline[key_figure]
     figure_name, draw = plots.RUN_FIGURES[plan.env_name]
     _keep_earlier_results(plan.out, [figure_name, "summary.json"])
     draw(env, rollout, plan.out / figure_name, title=f"{plan.env_name}: {plan.method} (5 evaluation episodes)")
@@ -708,7 +725,8 @@ def execute(plan: Plan | SeedsPlan, warm_start: WarmStart | None = None,
 
     eval_env = env.replace(episode_length=first.eval_steps) if first.eval_steps else env
     collect = jax.jit(make_collect(eval_env, config, first.eval_episodes))
-    summaries = [_evaluate(r, eval_env, collect, s, f, f.wall_offset + segment_s)
+    random_collect = jax.jit(make_collect(eval_env, dataclasses.replace(config, method="random"), first.eval_episodes))
+    summaries = [_evaluate(r, eval_env, collect, s, f, f.wall_offset + segment_s, random_collect)
                  for r, s, f in zip(runs, states, files)]
     for summary in summaries:
         print(json.dumps({k: v for k, v in summary.items() if k != "final_metrics"}, indent=2))

@@ -29,7 +29,7 @@ def call(argv, capsys):
 @pytest.mark.parametrize(
     "argv, expected",
     [
-        (["--env", "nope"], "unknown environment 'nope'; allowed: fetchslide, findbox, spots"),
+        (["--env", "nope"], "unknown environment 'nope'; allowed: fetchslide, findbox, scene, spots"),
         (["--env", "spots", "--method", "greedy"], "unknown method 'greedy'; allowed: domain_curiosity, curiosity, random, task"),
         (["--env", "spots", "--preset", "huge"], "unknown preset 'huge'; allowed: auto, cpu, gpu"),
         (["--env", "spots", "--num-envs", "0"], "--num-envs must be a positive integer, got 0"),
@@ -70,7 +70,7 @@ def test_help_explains_every_option(capsys):
     for option in ("--env", "--method", "--preset", "--seed", "--out", "--resume", "--iterations",
                    "--num-envs", "--eval-episodes", "--eval-steps", "--checkpoint-every", "--seeds"):
         assert option in text
-    assert "environments: fetchslide, findbox, spots" in text
+    assert "environments: fetchslide, findbox, scene, spots" in text
     assert "methods: domain_curiosity, curiosity, random, task" in text
     assert "findbox: random, random_reach, curiosity, domain_curiosity, box_reach" in text  # collectors
 
