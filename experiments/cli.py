@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib
 import io
 import os
 import signal
@@ -44,7 +45,7 @@ def import_mjx_quietly() -> None:
     captured = io.StringIO()
     with contextlib.redirect_stdout(captured):
         try:
-            import mujoco.mjx  # noqa: F401
+            importlib.import_module("mujoco.mjx")
         except ImportError:  # the env that needs it will say so
             pass
     for line in captured.getvalue().splitlines(keepends=True):
