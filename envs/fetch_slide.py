@@ -1,4 +1,4 @@
-"""FetchSlide: Gym's FetchSlide ported to MJX, with unknown puck-table friction (DESIGN.md §4.2).
+"""FetchSlide: Gym's FetchSlide ported to MJX, with unknown puck-table friction.
 
 What is modelled
 ----------------
@@ -18,7 +18,7 @@ Action (4,), clipped to [-1, 1]:
          i.e. -1 closed (fingers 4 mm apart), +1 fully open (84 mm). Gym's FetchSlide blocks the
          gripper closed; the spec asks for the command, so it is live here.
 Control dt 0.04 s = ``substeps`` MJX steps of dt / substeps (Gym: 20 x 2 ms; we use fewer, larger
-steps because MJX cost scales with them, see DESIGN.md §4 "keep the MJX step count small").
+steps because MJX cost scales with them, the MJX step count per control step is kept small).
 
 Observation (12,): gripper position (3), gripper linear velocity (3), puck position (3), puck linear
 velocity (3); positions in m (world frame), velocities in m/s (world frame, the free joints' qvel;
@@ -71,7 +71,7 @@ Simplifications and choices where the spec is silent
   (xpos, contacts, ...) are filled in by the first step (observations use qpos / qvel only).
 
 Non-finite physics: ``step`` never raises. A non-finite action or a physics blow-up makes the
-observation non-finite, which the training code detects and masks (DESIGN.md §10);
+observation non-finite, which the training code detects and masks (docs/architecture.md, "One iteration");
 ``is_finite(state)`` says whether a state is usable. Ordinary (finite) actions do not produce
 NaN (tested over random and extreme actions at both ends of the friction range).
 

@@ -1,4 +1,4 @@
-"""PandaFindBox: the paper's Box setup in MJX (DESIGN.md §4.3).
+"""PandaFindBox: the paper's Box setup in MJX.
 
 What is modelled
 ----------------
@@ -76,7 +76,7 @@ Choices where the spec is silent
   means in summaries). Last-substep values: ``contact_forces(state)``.
 - reward = 0 (no task); done = t ≥ episode_length.
 - Non-finite physics is not repaired or hidden: the state is returned as MJX computes it
-  and the training code masks such episodes (DESIGN.md §10). Ordinary (clipped) actions
+  and the training code masks such episodes (docs/architecture.md, "One iteration"). Ordinary (clipped) actions
   never produce NaN.
 - Solver: Newton, ``solver_iterations`` = 3, ``ls_iterations`` = 4 (6 / 8 before; same
   trajectories to 1e-5 rad), pyramidal cones, dense Jacobian; ``substeps`` = 4 (physics dt

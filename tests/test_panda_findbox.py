@@ -1,4 +1,4 @@
-"""PandaFindBox (DESIGN.md §4.3): kinematics, controller tracking, contact, limits, determinism.
+"""PandaFindBox: kinematics, controller tracking, contact, limits, determinism.
 
 Everything that steps the physics goes through one jitted rollout (compiled once per test
 session and cached on disk), with a fixed length of 100 control steps (2 s). On the 2-core
