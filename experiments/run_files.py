@@ -1,0 +1,165 @@
+"""The pieces of experiments.run that do not parse or plan: seeds trained as one vmapped
+train_step (``Trainer``), and one run directory's files while it trains (``RunFiles``:
+metrics.jsonl, TensorBoard, checkpoints, the policy export)."""
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable, Sequence
+
+if TYPE_CHECKING:
+    from experiments.run import Plan
+
+
+# --- seeds: one run or a vmapped batch of runs ------------------------------------------------
+
+
+def seed_keys(seeds: Sequence[int]):
+    """(len(seeds), 2) keys; row i is ``jax.random.PRNGKey(seeds[i])``, the key of ``--seed s``."""
+    import jax
+    import jax.numpy as jnp
+
+    return jax.vmap(jax.random.PRNGKey)(jnp.asarray(list(seeds)))
+
+
+def batched(init_fn: Callable, train_step: Callable) -> tuple[Callable, Callable]:
+    """``init(keys)`` and ``step(ts)`` over a leading seed axis: one compile for all seeds;
+    the step donates its input state, as make_train's does."""
+    import jax
+
+    return jax.jit(jax.vmap(init_fn)), jax.jit(jax.vmap(train_step), donate_argnums=0)
+
+
+def seed_slice(tree: Any, i: int) -> Any:
+    """Seed ``i``'s part of a batched pytree (state, metrics or rollout)."""
+    import jax
+
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """How the training loop sees its runs: one plain train_step, or a vmapped batch of seeds."""
+
+    init: Callable  # keys (K, 2) -> state (batched: leading K axis)
+    step: Callable  # state -> (state, metrics)
+    is_batch: bool
+
+    @classmethod
+    def build(cls, init_fn: Callable, train_step: Callable, is_batch: bool) -> "Trainer":
+        if is_batch:
+            return cls(*batched(init_fn, train_step), True)
+        return cls(lambda keys: init_fn(keys[0]), train_step, False)
+
+    def split(self, tree: Any, count: int) -> list:
+        return [seed_slice(tree, i) for i in range(count)] if self.is_batch else [tree]
+
+    def join(self, trees: list) -> Any:
+        import jax
+        import jax.numpy as jnp
+
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *trees) if self.is_batch else trees[0]
+
+
+# --- one run directory's files -----------------------------------------------------------------
+
+
+def write_atomically(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def truncate_metrics(path: Path, iteration: int) -> float:
+    """Keep the lines of iterations 1..``iteration`` in metrics.jsonl (dropping a line cut
+    short by a kill); returns the kept last line's wall_s, the training time so far."""
+    if not path.is_file():
+        return 0.0
+    kept, wall_s = [], 0.0
+    for line in path.read_text().splitlines():
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue
+        if record.get("iteration", iteration + 1) <= iteration:
+            kept.append(line)
+            wall_s = record.get("wall_s", wall_s)
+    write_atomically(path, "".join(line + "\n" for line in kept))
+    return wall_s
+
+
+def keep_earlier_results(out: Path, names: Sequence[str]) -> None:
+    """Before an extended run writes new results, rename the earlier ones
+    (summary.json -> summary.iteration<N>.json, the figure alike): nothing is overwritten."""
+    summary = out / "summary.json"
+    if not summary.is_file():
+        return
+    iterations = json.loads(summary.read_text()).get("iterations", "earlier")
+    for name in names:
+        path = out / name
+        if path.is_file():
+            path.replace(path.with_name(f"{path.stem}.iteration{iterations}{path.suffix}"))
+
+
+class RunFiles:
+    """The files one run directory accumulates while training: metrics.jsonl, TensorBoard
+    events, full checkpoints (every ``checkpoint_every`` iterations) and the policy export.
+    Resumed at iteration ``start``, the logs are cut back to it first (TensorBoard through
+    purge_step), so every iteration is logged once, and wall_s goes on from the kept time."""
+
+    def __init__(self, plan: Plan, steps_per_iteration: int, start: int):
+        from tensorboardX import SummaryWriter
+
+        self.plan = plan
+        self.steps_per_iteration = steps_per_iteration
+        metrics_path = plan.out / "metrics.jsonl"
+        self.wall_offset = truncate_metrics(metrics_path, start) if plan.resume else 0.0
+        self.log = open(metrics_path, "a")
+        self.writer = SummaryWriter(str(plan.out / "tb"), purge_step=start + 1 if plan.resume else None)
+        self.metrics: dict[str, float] = self._last_metrics(metrics_path)
+
+    @staticmethod
+    def _last_metrics(path: Path) -> dict:
+        lines = path.read_text().splitlines() if path.is_file() else []
+        return json.loads(lines[-1]) if lines else {}
+
+    @property
+    def checkpoints(self) -> Path:
+        return self.plan.out / "checkpoints"
+
+    def record(self, iteration: int, raw: dict, segment_s: float) -> None:
+        """Log the metrics of completed iteration ``iteration`` (1-based)."""
+        metrics = {k: float(v) for k, v in raw.items()}
+        metrics["iteration"] = iteration
+        metrics["env_steps"] = iteration * self.steps_per_iteration
+        metrics["wall_s"] = self.wall_offset + segment_s
+        self.log.write(json.dumps(metrics) + "\n")
+        self.log.flush()
+        for key, value in metrics.items():
+            self.writer.add_scalar(f"train/{key}", value, iteration)
+        self.metrics = metrics
+
+    def periodic_checkpoint(self, ts: Any, iteration: int) -> None:
+        every = self.plan.checkpoint_every
+        if every and iteration % every == 0:
+            self.save(ts)
+
+    def save(self, ts: Any) -> None:
+        from domcur_jax import checkpoint
+
+        if self.plan.checkpoint_every:
+            checkpoint.save(self.checkpoints, ts)
+        self.writer.flush()
+
+    def finish(self, ts: Any) -> None:
+        """The final full checkpoint (unless --checkpoint-every 0) and the policy export."""
+        from domcur_jax import checkpoint
+
+        self.save(ts)
+        checkpoint.save_policy(self.plan.out / "policy", ts)
+        self.close()
+
+    def close(self) -> None:
+        self.writer.close()
+        self.log.close()
