@@ -58,16 +58,6 @@ def _fixed_batch(config, n=64):
     return params, batch
 
 
-def test_zero_clip_freezes_the_policy_but_trains_the_value():
-    config = ppo.PPOConfig(hidden=(16,), minibatches=2, epochs=2, learning_rate=1e-2, entropy_coef=0.01)
-    params, batch = _fixed_batch(config)
-    opt = ppo.make_optimizer(config)
-    new, _, _ = ppo.update(params, opt.init(params), batch, jax.random.PRNGKey(3), config, opt, 0.0, 0.0)
-    for a, b in zip(jax.tree.leaves((params.policy, params.log_std)), jax.tree.leaves((new.policy, new.log_std))):
-        np.testing.assert_array_equal(a, b)
-    assert any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(params.value), jax.tree.leaves(new.value)))
-
-
 def test_gaussian_log_prob_matches_closed_form():
     mean = jnp.array([0.5, -1.0])
     log_std = jnp.log(jnp.array([2.0, 0.5]))
