@@ -2,7 +2,6 @@
 per-episode models, bad scene files are one line and exit 2, and the pieces around it
 (registry, presets, examples, train_step) work with it."""
 import dataclasses
-import json
 import os
 from pathlib import Path
 
@@ -15,7 +14,6 @@ from mujoco import mjx
 
 import envs
 from envs.scene import SceneEnv
-from envs.scene_spec import SceneError, load_scene
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
