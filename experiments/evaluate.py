@@ -2,7 +2,7 @@
 
     python -m experiments.evaluate --env {spots,fetchslide,findbox,scene} [--scene FILE.toml]
                                    [--runs DIR ...] [--seeds K]
-                                   [--out DIR] [--preset auto|cpu|gpu] [--episodes N]
+                                   [--out DIR] [--preset auto|cpu|gpu|paper] [--episodes N]
                                    [--collectors NAME ...] [--evaluator-steps K]
                                    [--episode-length T] [--train-iterations N] [--train-num-envs N]
 
@@ -121,8 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, help="evaluation seeds: new data and new evaluators each (default: 2 cpu, 3 gpu)")
     p.add_argument("--out", help="new (or empty) output directory (default evaluations/<env>-<preset>-<time>)")
     p.add_argument("--preset", default="auto",
-                   help=f"one of {', '.join(PRESET_NAMES)}: sizes of the evaluation and of any policy trained here; "
-                        "auto = cpu on a CPU, gpu otherwise")
+                   help=f"one of {', '.join(PRESET_NAMES)}: sizes of the evaluation and settings of any policy trained "
+                        "here; auto = cpu on a CPU, gpu otherwise; paper = the paper's settings, sized like auto")
     p.add_argument("--episodes", type=int, help="episodes per collector and seed (default: the preset's)")
     p.add_argument("--collectors", nargs="+", metavar="NAME",
                    help="collectors to evaluate (default: all of the env's; the reference one is required)")
@@ -162,9 +162,9 @@ def _settings(args: argparse.Namespace, env_name: str, preset: Any) -> EvalSetti
         import envs
 
         scene_length = envs.make(env_name, **preset.env_overrides).episode_length
-        base = scene_settings(args.scene, preset.name, scene_length)
+        base = scene_settings(args.scene, preset.size, scene_length)
     else:
-        base = default_settings(env_name, preset.name)
+        base = default_settings(env_name, preset.size)
     settings = dataclasses.replace(
         base,
         episodes=args.episodes or base.episodes,

@@ -58,8 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method",
                    help=f"reward / collector: one of {', '.join(METHODS)} (default: {DEFAULTS['method']})")
     p.add_argument("--preset",
-                   help=f"size of the run: one of {', '.join(PRESET_NAMES)}; auto (the default) = cpu on a CPU, "
-                        "gpu otherwise")
+                   help=f"settings and size of the run: one of {', '.join(PRESET_NAMES)}; auto (the default) = cpu "
+                        "on a CPU, gpu otherwise; paper = the paper's stated settings, sized like auto")
     p.add_argument("--seed", type=int, help="random seed (default 0)")
     p.add_argument("--seeds", type=int, nargs="+", metavar="S",
                    help="several seeds trained together in one vmapped train_step, one run directory each "

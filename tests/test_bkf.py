@@ -269,7 +269,7 @@ def _shipped_losses() -> list[tuple[str, str, int | None]]:
     from experiments.configs import presets
 
     return sorted({(p.train.model.prediction, p.train.model.context, p.train.model.causal_window)
-                   for env_name in ("spots", "findbox", "fetchslide") for name in ("cpu", "gpu")
+                   for env_name in ("spots", "findbox", "fetchslide") for name in ("cpu", "gpu", "paper")
                    for p in [presets.get(env_name, name)]}, key=str)
 
 

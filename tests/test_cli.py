@@ -31,7 +31,7 @@ def call(argv, capsys):
     [
         (["--env", "nope"], "unknown environment 'nope'; allowed: fetchslide, findbox, scene, spots"),
         (["--env", "spots", "--method", "greedy"], "unknown method 'greedy'; allowed: domain_curiosity, curiosity, random, task"),
-        (["--env", "spots", "--preset", "huge"], "unknown preset 'huge'; allowed: auto, cpu, gpu"),
+        (["--env", "spots", "--preset", "huge"], "unknown preset 'huge'; allowed: auto, cpu, gpu, paper"),
         (["--env", "spots", "--num-envs", "0"], "--num-envs must be a positive integer, got 0"),
         (["--env", "spots", "--num-envs", "7"], "num_envs must be even"),
         (["--env", "spots", "--iterations", "-3"], "--iterations must be a positive integer, got -3"),

@@ -45,7 +45,7 @@ def fake_run(path, **changes):
     [
         ([], "--env is required; allowed: fetchslide, findbox, scene, spots"),
         (["--env", "nope"], "unknown environment 'nope'; allowed: fetchslide, findbox, scene, spots"),
-        (["--env", "spots", "--preset", "huge"], "unknown preset 'huge'; allowed: auto, cpu, gpu"),
+        (["--env", "spots", "--preset", "huge"], "unknown preset 'huge'; allowed: auto, cpu, gpu, paper"),
         (["--env", "spots", "--seeds", "0"], "--seeds must be a positive integer, got 0"),
         (["--env", "spots", "--episodes", "2"], "--episodes must be >= 4"),
         (["--env", "spots", "--evaluator-steps", "-1"], "--evaluator-steps must be a positive integer"),
@@ -86,6 +86,18 @@ def test_bad_run_directories_are_refused(capsys, tmp_path, monkeypatch):
     assert code == 2 and "exists and is not empty" in err
     assert sorted(os.listdir(tmp_path)) == sorted(before + ["random-run", "moved-run", "full"])
     assert os.listdir(tmp_path / "full") == ["notes.txt"]
+
+
+def test_paper_preset_trains_paper_policies_and_sizes_the_evaluation_like_auto(tmp_path):
+    from experiments.configs import presets
+    from experiments.eval_settings import default_settings
+
+    args = evaluate.build_parser().parse_args(["--env", "spots", "--preset", "paper", "--out", str(tmp_path / "e")])
+    plan = evaluate.plan_from_args(args)
+    assert plan.preset_name == "paper" and plan.settings == default_settings("spots", presets.backend_size())
+    trained = plan.policies["domain_curiosity"].config
+    assert trained == dataclasses.replace(presets.get("spots", "paper").train, method="domain_curiosity")
+    assert not (tmp_path / "e").exists()  # planning writes nothing
 
 
 def test_train_config_round_trips_through_config_json():

@@ -1,5 +1,8 @@
-"""Every environment has cpu and gpu presets that build; unknown names are one clear error."""
+"""Every environment has cpu, gpu and paper presets that build; the paper preset holds the
+paper's stated settings; unknown names are one clear error."""
 import pytest
+
+from domcur_jax.train import TrainConfig
 
 import envs
 from experiments.configs import presets
@@ -7,20 +10,55 @@ from experiments.configs import presets
 
 # The scene env's presets come from its scene file (tests/test_scene.py).
 @pytest.mark.parametrize("env_name", presets.environments())
-@pytest.mark.parametrize("preset_name", ["cpu", "gpu"])
+@pytest.mark.parametrize("preset_name", ["cpu", "gpu", "paper"])
 def test_presets_build_their_environment_and_config(env_name, preset_name):
     preset = presets.get(env_name, preset_name)
-    assert preset.name == preset_name and preset.iterations > 0
+    assert preset.name == preset_name and preset.iterations > 0 and preset.size in presets.SIZES
     env = envs.make(env_name, **preset.env_overrides)
     for field, value in preset.env_overrides.items():
         assert getattr(env, field) == value
     assert preset.train.num_envs % 2 == 0
-    if preset_name == "cpu":
+    if preset.size == "cpu":
         assert preset.train.num_envs <= 256  # minutes on 2 cores, not the paper's scale
 
 
+# Sec. IV of the paper: pi(a|s) with Gaussian (white) exploration, Eq. 6 with context and
+# targets disjoint, 4 model epochs per policy update, a 25 000-episode buffer, lambda = 1e4.
+PAPER = {"policy_input": "state", "ppo.noise_exponent": 0.0, "model.context": "pair",
+         "model.causal_window": None, "model_epochs": 4, "model_warmup_epochs": None,
+         "buffer_episodes": 25_000, "curiosity_lambda": 1e4, "model_random_fraction": 0.0}
+
+
+def _field(config: TrainConfig, dotted: str):
+    head, _, rest = dotted.partition(".")
+    return _field(getattr(config, head), rest) if rest else getattr(config, head)
+
+
+@pytest.mark.parametrize("env_name", presets.environments())
+def test_paper_preset_has_the_papers_settings_and_the_backends_size(env_name):
+    paper = presets.get(env_name, "paper")
+    sized_like = presets.get(env_name, "auto")  # cpu here; the gpu one on a GPU
+    assert {k: _field(paper.train, k) for k in PAPER} == PAPER
+    assert paper.size == sized_like.size and paper.iterations == sized_like.iterations
+    keep = ("num_envs", "control_cost_coef", "contact_cost_coef", "random_action_std")
+    assert all(getattr(paper.train, k) == getattr(sized_like.train, k) for k in keep)
+    assert paper.train.model.hidden == sized_like.train.model.hidden
+    assert paper.train.model.prediction == sized_like.train.model.prediction
+    # the curriculum is the sized preset's, at most the library defaults' 20 + 50 iterations
+    assert paper.train.model_warmup == min(sized_like.train.model_warmup, 20)
+    assert paper.train.clip_ramp == min(sized_like.train.clip_ramp, 50)
+    assert "paper's stated settings" in paper.description
+
+
+def test_paper_preset_on_a_gpu_is_sized_like_the_gpu_preset(monkeypatch):
+    monkeypatch.setattr(presets, "backend_size", lambda: "gpu")
+    paper, gpu = presets.get("spots", "paper"), presets.get("spots", "gpu")
+    assert paper.size == "gpu" and paper.train.num_envs == gpu.train.num_envs
+    assert paper.train == presets.paper_config(gpu.train)
+
+
 def test_unknown_preset_or_environment_is_one_clear_error():
-    with pytest.raises(ValueError, match="unknown preset 'huge'; allowed: auto, cpu, gpu"):
+    with pytest.raises(ValueError, match="unknown preset 'huge'; allowed: auto, cpu, gpu, paper"):
         presets.get("spots", "huge")
     with pytest.raises(ValueError, match="no presets for environment 'nope'; environments with presets: "
                                           "fetchslide, findbox, spots"):

@@ -1,5 +1,6 @@
-"""Named training presets per environment: ``cpu`` (small, minutes on 2 cores) and
-``gpu`` (paper-scale, thousands of parallel episodes). ``auto`` picks by backend."""
+"""Named training presets per environment: ``cpu`` (small, minutes on 2 cores), ``gpu``
+(paper-scale, thousands of parallel episodes) and ``paper`` (the paper's stated settings,
+sized like cpu or gpu by backend). ``auto`` picks cpu or gpu by backend."""
 from __future__ import annotations
 
 import dataclasses
@@ -9,7 +10,8 @@ import jax
 from domcur_jax.ppo import PPOConfig
 from domcur_jax.train import ModelConfig, TrainConfig
 
-PRESET_NAMES = ("auto", "cpu", "gpu")
+PRESET_NAMES = ("auto", "cpu", "gpu", "paper")
+SIZES = ("cpu", "gpu")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -20,6 +22,47 @@ class Preset:
     description: str
     # Keyword overrides for ``envs.make`` (the experiment's environment set-up).
     env_overrides: dict = dataclasses.field(default_factory=dict)
+    size: str = ""  # "cpu" or "gpu": what the run and its evaluation are sized for ("": the name)
+
+    def __post_init__(self) -> None:
+        if not self.size:
+            object.__setattr__(self, "size", self.name)
+        if self.size not in SIZES:
+            raise ValueError(f"preset {self.name!r}: size {self.size!r} is not one of {', '.join(SIZES)}")
+
+
+def backend_size() -> str:
+    """The size ``auto`` and ``paper`` pick: cpu on a CPU backend, gpu otherwise."""
+    return "cpu" if jax.default_backend() == "cpu" else "gpu"
+
+
+def paper_config(train: TrainConfig) -> TrainConfig:
+    """``train`` with every setting the paper states (Sec. III-IV, Algorithm 1) put back:
+    pi(a|s) with white Gaussian exploration, Eq. 6 with disjoint context and targets (two
+    episodes of one xi), 4 model epochs every iteration, a 25 000-episode model buffer and
+    lambda = 1e4 with the control (and contact) cost. The paper names a model-only
+    curriculum in "the early phases" but not its length: ``train``'s, cut to the library
+    defaults (20 model-only iterations, a 50-iteration clip ramp) where longer. Sizes,
+    networks, learning rates, cost coefficients and the prediction head (not stated) stay
+    ``train``'s."""
+    defaults = TrainConfig()
+    return dataclasses.replace(
+        train, policy_input="state", ppo=dataclasses.replace(train.ppo, noise_exponent=0.0),
+        model=dataclasses.replace(train.model, context="pair", causal_window=None),
+        model_epochs=4, model_warmup_epochs=None, buffer_episodes=25_000, curiosity_lambda=1e4,
+        model_random_fraction=0.0, model_warmup=min(train.model_warmup, defaults.model_warmup),
+        clip_ramp=min(train.clip_ramp, defaults.clip_ramp),
+    )
+
+
+def paper_preset(sized_like: Preset) -> Preset:
+    """The ``paper`` preset: ``paper_config`` of ``sized_like``'s training settings."""
+    return dataclasses.replace(
+        sized_like, name="paper", size=sized_like.size, train=paper_config(sized_like.train),
+        description=f"the paper's stated settings (pi(a|s), white noise, Eq. 6 pair loss, 4 model epochs, "
+                    f"25 000-episode buffer, lambda 1e4) sized like the {sized_like.size} preset: "
+                    f"{sized_like.train.num_envs} parallel episodes x {sized_like.iterations} iterations",
+    )
 
 
 def _spots(name: str) -> Preset:
@@ -122,9 +165,9 @@ def get(env_name: str, preset: str = "auto") -> Preset:
         raise ValueError(
             f"no presets for environment {env_name!r}; environments with presets: {', '.join(sorted(_BUILDERS))}"
         )
-    if preset == "auto":
-        preset = "cpu" if jax.default_backend() == "cpu" else "gpu"
-    return _BUILDERS[env_name](preset)
+    if preset == "paper":
+        return paper_preset(_BUILDERS[env_name](backend_size()))
+    return _BUILDERS[env_name](backend_size() if preset == "auto" else preset)
 
 
 def with_overrides(preset: Preset, overrides: dict) -> tuple[TrainConfig, int]:

@@ -36,12 +36,11 @@ def base_preset(name: str) -> Preset:
                   iterations=200, description="GPU run: 2048 parallel episodes x 200 iterations")
 
 
-def _resolve_name(preset: str) -> str:
+def _resolve_size(preset: str) -> str:
+    """The file's preset table a preset name reads: cpu or gpu (``paper`` and ``auto`` by backend)."""
     if preset not in PRESET_NAMES:
         raise ValueError(f"unknown preset {preset!r}; allowed: {', '.join(PRESET_NAMES)}")
-    if preset == "auto":
-        return "cpu" if jax.default_backend() == "cpu" else "gpu"
-    return preset
+    return presets.backend_size() if preset in ("auto", "paper") else preset
 
 
 def _table(raw: dict, section: str, name: str, path: Path) -> dict:
@@ -60,7 +59,7 @@ def get(scene_path: str | Path, preset: str = "auto") -> Preset:
     import envs
 
     path = Path(scene_path).resolve()
-    name = _resolve_name(preset)
+    name = _resolve_size(preset)
     raw = read_toml(path)
     envs.make(SCENE_ENV, scene=path)  # validates the scene against its MJCF
     overrides = _tuples(_table(raw, "presets", name, path))
@@ -72,11 +71,12 @@ def get(scene_path: str | Path, preset: str = "auto") -> Preset:
         raise SceneError(f"scene: {path}: [presets.{name}]: {error}") from None
     if not isinstance(iterations, int) or isinstance(iterations, bool) or iterations < 1:
         raise SceneError(f"scene: {path}: [presets.{name}] iterations must be a positive integer, got {iterations!r}")
-    return dataclasses.replace(
+    sized = dataclasses.replace(
         base, train=train, iterations=iterations, env_overrides={"scene": str(path)},
         description=description or f"{name} preset of {path.name}: {train.num_envs} parallel episodes x "
                                    f"{iterations} iterations",
     )
+    return presets.paper_preset(sized) if preset == "paper" else sized
 
 
 def _tuples(table: dict) -> dict:
@@ -88,7 +88,7 @@ def _tuples(table: dict) -> dict:
 def evaluation_overrides(scene_path: str | Path, preset: str) -> dict:
     """The scene file's ``[evaluate.<preset>]`` table (EvalSettings fields), {} if none."""
     path = Path(scene_path).resolve()
-    return _table(read_toml(path), "evaluate", _resolve_name(preset), path)
+    return _table(read_toml(path), "evaluate", _resolve_size(preset), path)
 
 
 def preset_for(env_name: str, preset: str, scene: str | Path | None) -> Preset:
