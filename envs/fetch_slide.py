@@ -93,6 +93,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
+from envs import mjx_models
 from envs.base import Env, EnvState
 
 DEFAULT_XML = os.path.join(os.path.dirname(__file__), "assets", "fetch_slide.xml")
@@ -234,14 +235,11 @@ class FetchSlide(Env):
     @functools.cached_property
     def mjx_model(self) -> mjx.Model:
         """The shared MJX model (device arrays); per-env models differ only in geom_friction."""
-        # Concrete arrays even when first touched inside a jit trace (they are cached).
-        with jax.ensure_compile_time_eval():
-            return mjx.put_model(self.mj_model, impl="jax")
+        return mjx_models.put_model(self.mj_model)
 
     @functools.cached_property
     def _template_data(self) -> mjx.Data:
-        with jax.ensure_compile_time_eval():
-            return mjx.make_data(self.mj_model, impl="jax")
+        return mjx_models.make_data(self.mj_model)
 
     @functools.cached_property
     def _friction_geoms(self) -> np.ndarray:

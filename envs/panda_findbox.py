@@ -99,6 +99,7 @@ Helpers for plotting and analysis: ``ee_position(state)`` (tool centre point, wo
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from pathlib import Path
 
@@ -108,6 +109,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from envs import mjx_models
 from envs.base import Env, EnvState
 
 ASSET_PATH = Path(__file__).parent / "assets" / "panda_findbox.xml"
@@ -171,46 +173,57 @@ class PandaFindBox(Env):
             raise ValueError("dt and action_limit must be positive")
 
         object.__setattr__(self, "colliding_geoms", tuple(self.colliding_geoms))  # JSON gives lists
+        mj_model = self.mj_model  # built here, so a bad configuration fails at construction
+        _check_contact_layout(mj_model)
+        if mj_model.nq != NUM_JOINTS or mj_model.nv != NUM_JOINTS or mj_model.nmocap != 1:
+            raise ValueError("panda_findbox.xml must hold the 7 arm joints and one mocap box only")
+
+    # --- the compiled model and its constants (built once per configuration) ------------
+    @functools.cached_property
+    def mj_model(self) -> mujoco.MjModel:
+        """The compiled MuJoCo model (CPU) with this configuration's step and solver settings."""
         mj_model = mujoco.MjModel.from_xml_path(str(ASSET_PATH))
         mj_model.opt.timestep = self.dt / self.substeps
         mj_model.opt.iterations = self.solver_iterations
         mj_model.opt.ls_iterations = self.ls_iterations
         _set_colliding(mj_model, self.colliding_geoms)
-        _check_contact_layout(mj_model)
-        if mj_model.nq != NUM_JOINTS or mj_model.nv != NUM_JOINTS or mj_model.nmocap != 1:
-            raise ValueError("panda_findbox.xml must hold the 7 arm joints and one mocap box only")
+        return mj_model
 
-        geom_ids = [mj_model.geom(n).id for n in ROBOT_GEOMS]
-        robot_mask = np.zeros(mj_model.ngeom, bool)
-        robot_mask[geom_ids] = True
-        joint_range = np.array(mj_model.jnt_range[:NUM_JOINTS], np.float32)
+    @functools.cached_property
+    def mjx_model(self) -> mjx.Model:
+        return mjx_models.put_model(self.mj_model)
 
-        consts = {
-            "_mj_model": mj_model,
-            "_mjx_model": mjx.put_model(mj_model),
-            "_robot_geom": robot_mask,
-            "_table_geom": mj_model.geom("table").id,
-            "_box_geom": mj_model.geom("box").id,
-            "_ee_site": mj_model.site("ee").id,
-            "_joint_range": joint_range,
-            "_torque_limit": np.array(mj_model.actuator_ctrlrange[:, 1], np.float32),
-        }
-        for key, value in consts.items():
-            object.__setattr__(self, key, value)
+    @functools.cached_property
+    def _robot_geom(self) -> np.ndarray:
+        """(ngeom,) bool: the geoms that belong to the robot."""
+        mask = np.zeros(self.mj_model.ngeom, bool)
+        mask[[self.mj_model.geom(n).id for n in ROBOT_GEOMS]] = True
+        return mask
+
+    @functools.cached_property
+    def _table_geom(self) -> int:
+        return self.mj_model.geom("table").id
+
+    @functools.cached_property
+    def _box_geom(self) -> int:
+        return self.mj_model.geom("box").id
+
+    @functools.cached_property
+    def _ee_site(self) -> int:
+        return self.mj_model.site("ee").id
+
+    @functools.cached_property
+    def _joint_range(self) -> np.ndarray:
+        return np.array(self.mj_model.jnt_range[:NUM_JOINTS], np.float32)
+
+    @functools.cached_property
+    def _torque_limit(self) -> np.ndarray:
+        return np.array(self.mj_model.actuator_ctrlrange[:, 1], np.float32)
 
     # --- public helpers -----------------------------------------------------------------
     @property
     def box_half_size(self) -> float:
         return BOX_HALF_SIZE
-
-    @property
-    def mj_model(self) -> mujoco.MjModel:
-        """The compiled MuJoCo model (CPU), e.g. for rendering."""
-        return self._mj_model
-
-    @property
-    def mjx_model(self) -> mjx.Model:
-        return self._mjx_model
 
     @property
     def joint_range(self) -> np.ndarray:
@@ -227,14 +240,14 @@ class PandaFindBox(Env):
 
     def ee_position(self, state: EnvState) -> jax.Array:
         """(3,) world position of the tool centre point (hand, 0.1034 m past the flange)."""
-        data = mjx.kinematics(self._mjx_model, state.physics)
+        data = mjx.kinematics(self.mjx_model, state.physics)
         return data.site_xpos[self._ee_site]
 
     def ee_position_at(self, q: jax.Array) -> jax.Array:
         """(3,) tool-centre-point position for joint positions ``q (7,)`` (forward kinematics
         only), e.g. to draw end-effector paths from recorded observations."""
-        data = mjx.make_data(self._mjx_model).replace(qpos=q)
-        return mjx.kinematics(self._mjx_model, data).site_xpos[self._ee_site]
+        data = mjx.make_data(self.mjx_model).replace(qpos=q)
+        return mjx.kinematics(self.mjx_model, data).site_xpos[self._ee_site]
 
     def box_position(self, state: EnvState) -> jax.Array:
         """(3,) world position of the box centre: (ξ_x, ξ_y, box_half_size)."""
@@ -263,14 +276,14 @@ class PandaFindBox(Env):
         q0 = jnp.clip(q0, self._joint_range[:, 0], self._joint_range[:, 1])
         box_z = jnp.full((1,), BOX_HALF_SIZE, jnp.float32)
         box_pos = jnp.concatenate([xi.astype(jnp.float32), box_z])
-        data = mjx.make_data(self._mjx_model)
+        data = mjx.make_data(self.mjx_model)
         data = data.replace(qpos=q0, mocap_pos=box_pos[None])
         return EnvState.at_reset(
             jnp.concatenate([q0, jnp.zeros(NUM_JOINTS)]), xi, physics=data, extra_info=("box_contact_force",)
         )
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
-        m = self._mjx_model
+        m = self.mjx_model
         data = state.physics
         q0, qd0 = data.qpos, data.qvel
         action = self._clip_action(action)

@@ -47,6 +47,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
+from envs import mjx_models
 from envs.base import Env, EnvState
 from envs.mjcf_names import object_id
 from envs.scene_domain import apply_xi, batched_axes, resolve_unknowns, xi_bounds
@@ -193,13 +194,11 @@ class SceneEnv(Env):
 
     @functools.cached_property
     def mjx_model(self) -> mjx.Model:
-        with jax.ensure_compile_time_eval():  # concrete arrays even if first touched in a trace
-            return mjx.put_model(self.mj_model, impl="jax")
+        return mjx_models.put_model(self.mj_model)
 
     @functools.cached_property
     def _template_data(self) -> mjx.Data:
-        with jax.ensure_compile_time_eval():
-            return mjx.make_data(self.mj_model, impl="jax")
+        return mjx_models.make_data(self.mj_model)
 
     @functools.cached_property
     def _blocks(self):
