@@ -31,6 +31,9 @@ class Rollout:
     info: dict  # the env's per-step info scalars, each (T, B): control_cost, contact_cost, ...
     done: jax.Array  # (T, B)
     xi: jax.Array  # (B, xi_size)
+    # (T+1, B, ...) ``record(state)`` of the reset and every stepped state, when asked for
+    # (``make_collect(..., record=)``; e.g. the MJX qpos to render an episode), else None.
+    recorded: Any = None
 
     @property
     def control_cost(self) -> jax.Array:
@@ -42,7 +45,8 @@ class Rollout:
 
 
 def make_collect(
-    env: Any, config: TrainConfig, num_envs: int | None = None
+    env: Any, config: TrainConfig, num_envs: int | None = None,
+    record: Callable[[Any], Any] | None = None,
 ) -> Callable[..., Rollout]:
     """``collect(ts, key[, xi, random_envs]) -> Rollout``: Algorithm 1, lines 4-15.
 
@@ -50,6 +54,8 @@ def make_collect(
     ``num_envs``, to evaluate a trained policy the same way it was trained.
     ``random_envs`` ((num_envs,) bool, default none) marks episodes that take the random
     collector's actions instead of the policy's (``TrainConfig.model_random_fraction``).
+    ``record(env_state) -> pytree`` (one env's state, unbatched) adds ``Rollout.recorded``:
+    what it returns for the reset state and after every step, without changing the rest.
     """
     num_envs = config.num_envs if num_envs is None else num_envs
     method = rewards.method(config.method)
@@ -58,6 +64,7 @@ def make_collect(
     env_reset = batching.batched(env.reset, mode, config.env_batching_chunk)
     env_step = batching.batched(env.step, mode, config.env_batching_chunk)
     sample_domain = jax.vmap(env.sample_domain)
+    record_batch = None if record is None else jax.vmap(record)
     batched_observe = jax.vmap(model.observe, in_axes=(None, 0, 0, 0, 0))
 
     def policy_inputs(ts: Any, obs: jax.Array, belief: bkf.Belief) -> jax.Array:
@@ -110,6 +117,8 @@ def make_collect(
                 eps_pre=eps_pre, eps_post=eps_post,
                 task_reward=next_state.reward, info=next_state.info, done=next_state.done,
             )
+            if record_batch is not None:
+                out["recorded"] = record_batch(next_state)
             return (next_state, next_belief), out
 
         step_keys = jax.random.split(k_act, env.episode_length)
@@ -126,6 +135,9 @@ def make_collect(
             noise = jnp.where(ts.iteration >= config.model_warmup, coloured, white)
         (final, _), out = jax.lax.scan(env_step_fn, (state, belief), (step_keys, noise))
         obs = jnp.concatenate([out.pop("obs"), final.obs[None]])
+        if record_batch is not None:  # the reset state first, then the stepped ones
+            out["recorded"] = jax.tree.map(lambda first, rest: jnp.concatenate([first[None], rest]),
+                                           record_batch(state), out["recorded"])
         return Rollout(obs=obs, xi=xi, **out)
 
     return collect
