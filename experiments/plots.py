@@ -11,6 +11,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 SPOT_COLOURS = ("tab:green", "tab:purple", "tab:orange")
+# Trajectory colours: none of them near a spot's or the honeypot's, so a path never reads as a region.
+PATH_COLOURS = ("tab:blue", "tab:red", "black", "tab:cyan", "tab:brown", "tab:pink", "tab:olive", "tab:gray")
+LEARNING_CURVES = "learning_curves.png"
 
 
 def _save(fig: Any, path: str | Path) -> Path:
@@ -21,23 +24,33 @@ def _save(fig: Any, path: str | Path) -> Path:
     return path
 
 
-def spots_trajectories(env: Any, rollout: Any, path: str | Path, count: int = 5, title: str = "") -> Path:
-    """``count`` trajectories of ``rollout.obs (T+1, B, 3)`` over the arena, spots and
-    honeypot drawn."""
-    obs = np.asarray(rollout.obs)
-    fig, ax = plt.subplots(figsize=(5, 5))
+def spots_arena(ax: Any, env: Any) -> None:
+    """The arena's wall, the three spots and the honeypot (filled discs, labelled), axis labels."""
     half = env.arena_half_width
     ax.add_patch(plt.Rectangle((-half, -half), 2 * half, 2 * half, fill=False, color="black"))
     for i, centre in enumerate(np.asarray(env.spot_centres)):
-        ax.add_patch(plt.Circle(centre, env.spot_radius, color=SPOT_COLOURS[i], alpha=0.35, label=f"spot {i}"))
-    ax.add_patch(plt.Circle(np.asarray(env.honeypot_centre), env.honeypot_radius, color="gold", alpha=0.5, label="honeypot"))
-    for b in range(min(count, obs.shape[1])):
-        ax.plot(obs[:, b, 0], obs[:, b, 1], lw=1.0, alpha=0.9)
-        ax.plot(obs[0, b, 0], obs[0, b, 1], "k.", ms=6)
+        ax.add_patch(plt.Circle(centre, env.spot_radius, color=SPOT_COLOURS[i], alpha=0.35,
+                                label=f"spot {i} (region)"))
+    ax.add_patch(plt.Circle(np.asarray(env.honeypot_centre), env.honeypot_radius, color="gold", alpha=0.5,
+                            label="honeypot (region)"))
     ax.set_xlim(-half - 0.5, half + 0.5)
     ax.set_ylim(-half - 0.5, half + 0.5)
     ax.set_aspect("equal")
-    ax.legend(loc="upper right", fontsize=7)
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+
+
+def spots_trajectories(env: Any, rollout: Any, path: str | Path, count: int = 5, title: str = "") -> Path:
+    """``count`` trajectories of ``rollout.obs (T+1, B, 3)`` over the arena, spots and
+    honeypot drawn; the legend tells the paths (lines, one colour each) from the regions."""
+    obs = np.asarray(rollout.obs)
+    fig, ax = plt.subplots(figsize=(7.2, 5.2))
+    spots_arena(ax, env)
+    for b in range(min(count, obs.shape[1])):
+        ax.plot(obs[:, b, 0], obs[:, b, 1], color=PATH_COLOURS[b % len(PATH_COLOURS)], lw=1.0, alpha=0.9,
+                label=f"episode {b + 1} (path)")
+    ax.plot(obs[0, :count, 0], obs[0, :count, 1], "k.", ms=6, label="start")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7)  # beside the arena, off the paths
     ax.set_title(title or "SpotsAndHoneypots trajectories")
     return _save(fig, path)
 
@@ -129,6 +142,30 @@ RUN_FIGURES = {
 }
 
 
+def learning_curves(metrics: list[dict], path: str | Path, title: str = "") -> Path:
+    """A run's training against env steps, from its metrics.jsonl rows: r_cur, the model loss,
+    the episode return and the cost terms' shares of |reward|, one panel each."""
+    steps = np.array([m["env_steps"] for m in metrics], float)
+    fig, axes = plt.subplots(2, 2, figsize=(9, 6), sharex=True)
+    panels = [(axes[0, 0], ["r_cur"], "r_cur (mean per step)"), (axes[0, 1], ["model_loss"], "model loss"),
+              (axes[1, 0], ["episode_return"], "episode return"),
+              (axes[1, 1], ["control_cost_share", "contact_cost_share"], "cost share of |reward|")]
+    for ax, keys, ylabel in panels:
+        for key in keys:
+            values = np.array([m.get(key, np.nan) for m in metrics], float)
+            ax.plot(steps, values, marker="o" if len(steps) <= 12 else None, ms=3, lw=1.2, label=key)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        if len(keys) > 1:
+            ax.legend(fontsize=7)
+    for ax in axes[1]:
+        ax.set_xlabel("env steps")
+    if not metrics:  # e.g. a policy continued from another run's warm-up, with no iteration of its own
+        axes[0, 0].text(0.5, 0.5, "no training iterations in this run", ha="center", transform=axes[0, 0].transAxes)
+    fig.suptitle(title or "learning curves", fontsize=10)
+    return _save(fig, path)
+
+
 # --- evaluation figures ---
 
 
@@ -138,18 +175,10 @@ def spots_transitions(env: Any, s: Any, s_next: Any, path: str | Path, count: in
     s = np.asarray(s).reshape(-1, np.shape(s)[-1])[:count]
     s_next = np.asarray(s_next).reshape(-1, np.shape(s_next)[-1])[:count]
     fig, ax = plt.subplots(figsize=(5, 5))
-    half = env.arena_half_width
-    ax.add_patch(plt.Rectangle((-half, -half), 2 * half, 2 * half, fill=False, color="black"))
-    for i, centre in enumerate(np.asarray(env.spot_centres)):
-        ax.add_patch(plt.Circle(centre, env.spot_radius, color=SPOT_COLOURS[i], alpha=0.35, label=f"spot {i}"))
-    ax.add_patch(plt.Circle(np.asarray(env.honeypot_centre), env.honeypot_radius, color="gold", alpha=0.5,
-                            label="honeypot"))
-    for a, b in zip(s, s_next):
-        ax.plot([a[0], b[0]], [a[1], b[1]], color="C0", lw=0.8, alpha=0.7)
-    ax.plot(s[:, 0], s[:, 1], "k.", ms=2)
-    ax.set_xlim(-half - 0.5, half + 0.5)
-    ax.set_ylim(-half - 0.5, half + 0.5)
-    ax.set_aspect("equal")
+    spots_arena(ax, env)
+    for i, (a, b) in enumerate(zip(s, s_next)):
+        ax.plot([a[0], b[0]], [a[1], b[1]], color="C0", lw=0.8, alpha=0.7, label="s -> s'" if i == 0 else None)
+    ax.plot(s[:, 0], s[:, 1], "k.", ms=2, label="s")
     ax.legend(loc="upper right", fontsize=7)
     ax.set_title(title or f"SpotsAndHoneypots: {len(s)} independent transitions")
     return _save(fig, path)

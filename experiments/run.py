@@ -7,7 +7,8 @@
 Writes into the run directory: config.json, metrics.jsonl (one line per iteration),
 TensorBoard events (tb/), orbax checkpoints of the whole TrainState (checkpoints/), a
 lean policy export (policy/: the final state without the model's replay buffer, what
-``experiments.evaluate --runs`` needs), summary.json and a figure. ``--seeds`` trains the
+``experiments.evaluate --runs`` needs), summary.json, a figure of evaluation episodes and
+learning_curves.png (from metrics.jsonl). ``--seeds`` trains the
 seeds as one vmapped train_step (one compile) into one such run directory per seed
 (``DIR/seed<s>``), with seeds.json and an aggregate summary.json in ``DIR``.
 
@@ -28,8 +29,13 @@ import time
 from typing import Any, Callable
 
 from experiments.cli import ArgumentParser, UsageError, run_main
-from experiments.run_files import RunFiles, Trainer, keep_earlier_results, seed_keys, write_atomically
+from experiments.run_eval import evaluation_collect, evaluation_env, evaluation_key
+from experiments.run_files import (RunFiles, Trainer, keep_earlier_results, read_metrics, seed_keys,
+                                   write_atomically)
 from experiments.run_plan import DEFAULTS, KEY_FIGURES, SEEDS_FILE, Plan, SeedsPlan, plan_from_args
+
+
+FIGURE_EPISODES = 5  # evaluation episodes drawn in the run's figure
 
 
 def _help_epilog() -> str:
@@ -161,8 +167,7 @@ def _warmup_warning(plan: Plan) -> str | None:
 def _evaluate(plan: Plan, env: Any, collect: Callable, ts: Any, files: RunFiles, train_seconds: float,
               random_collect: Callable) -> dict:
     """Evaluate one run's policy on fresh episodes, beside the random collector on the same
-    xi draws; writes summary.json and the figure."""
-    import jax
+    xi draws; writes summary.json, the figure and the learning curves."""
     import jax.numpy as jnp
     import numpy as np
 
@@ -170,7 +175,7 @@ def _evaluate(plan: Plan, env: Any, collect: Callable, ts: Any, files: RunFiles,
     from experiments import plots
     from experiments.summaries import SUMMARIES
 
-    eval_key = jax.random.fold_in(jax.random.PRNGKey(plan.seed), 10**6)
+    eval_key = evaluation_key(plan.seed)
     rollout = collect(ts, eval_key)
     c = plan.train_config
     terms = rewards.method(plan.method).reward_terms(
@@ -184,6 +189,8 @@ def _evaluate(plan: Plan, env: Any, collect: Callable, ts: Any, files: RunFiles,
         "nonfinite_episodes": int(ts.nonfinite_episodes),
         "final_metrics": files.metrics,
         "eval_mean_r_cur_per_step": float(np.mean(np.asarray(rollout.eps_pre - rollout.eps_post))),
+        # xi of the episodes the figure draws (experiments.render replays the same ones)
+        f"eval_xi_first{FIGURE_EPISODES}": np.asarray(rollout.xi[:FIGURE_EPISODES]).tolist(),
     }
     warning = _warmup_warning(plan)
     if warning:
@@ -195,8 +202,11 @@ def _evaluate(plan: Plan, env: Any, collect: Callable, ts: Any, files: RunFiles,
         baseline = SUMMARIES[plan.env_name](env, random_collect(ts, eval_key))
         summary[f"random_policy_{key_figure}"] = baseline[key_figure]
     figure_name, draw = plots.RUN_FIGURES[plan.env_name]
-    keep_earlier_results(plan.out, [figure_name, "summary.json"])
-    draw(env, rollout, plan.out / figure_name, title=f"{plan.env_name}: {plan.method} (5 evaluation episodes)")
+    keep_earlier_results(plan.out, [figure_name, plots.LEARNING_CURVES, "summary.json"])
+    draw(env, rollout, plan.out / figure_name, count=FIGURE_EPISODES,
+         title=f"{plan.env_name}: {plan.method} ({FIGURE_EPISODES} evaluation episodes)")
+    plots.learning_curves(read_metrics(plan.out / "metrics.jsonl"), plan.out / plots.LEARNING_CURVES,
+                          title=f"{plan.env_name}: {plan.method}, seed {plan.seed}")
     (plan.out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
 
@@ -286,7 +296,7 @@ def execute(plan: Plan | SeedsPlan, warm_start: WarmStart | None = None,
 
     import envs
     from domcur_jax import compilation_cache
-    from domcur_jax.train import buffer_capacity, make_collect, make_train
+    from domcur_jax.train import buffer_capacity, make_train
     from experiments.cli import Stopped
 
     runs = plan.runs if isinstance(plan, SeedsPlan) else [plan]
@@ -331,9 +341,9 @@ def execute(plan: Plan | SeedsPlan, warm_start: WarmStart | None = None,
         f.finish(s)
     segment_s = time.time() - segment_start
 
-    eval_env = env.replace(episode_length=first.eval_steps) if first.eval_steps else env
-    collect = jax.jit(make_collect(eval_env, config, first.eval_episodes))
-    random_collect = jax.jit(make_collect(eval_env, dataclasses.replace(config, method="random"), first.eval_episodes))
+    eval_env = evaluation_env(env, first.eval_steps)
+    collect = evaluation_collect(eval_env, config, first.eval_episodes)
+    random_collect = evaluation_collect(eval_env, dataclasses.replace(config, method="random"), first.eval_episodes)
     summaries = [_evaluate(r, eval_env, collect, s, f, f.wall_offset + segment_s, random_collect)
                  for r, s, f in zip(runs, states, files)]
     for summary in summaries:

@@ -89,6 +89,17 @@ def truncate_metrics(path: Path, iteration: int) -> float:
     return wall_s
 
 
+def read_metrics(path: Path) -> list[dict]:
+    """The lines of metrics.jsonl, one dict per iteration (a line cut short by a kill is skipped)."""
+    rows = []
+    for line in path.read_text().splitlines() if path.is_file() else []:
+        try:
+            rows.append(json.loads(line))
+        except ValueError:
+            continue
+    return rows
+
+
 def keep_earlier_results(out: Path, names: Sequence[str]) -> None:
     """Before an extended run writes new results, rename the earlier ones
     (summary.json -> summary.iteration<N>.json, the figure alike): nothing is overwritten."""

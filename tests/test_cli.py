@@ -94,7 +94,8 @@ def test_tiny_run_writes_outputs_and_resumes_exactly(capsys, in_tmp):
     code, err = call(TINY + ["--iterations", "3", "--checkpoint-every", "1", "--out", "straight"], capsys)
     assert code == 0, err
     straight = in_tmp / "straight"
-    for name in ("config.json", "metrics.jsonl", "summary.json", "trajectories.png", "checkpoints", "tb"):
+    for name in ("config.json", "metrics.jsonl", "summary.json", "trajectories.png", "learning_curves.png",
+                 "checkpoints", "tb"):
         assert (straight / name).exists(), name
     summary = json.loads((straight / "summary.json").read_text())
     assert len(summary["spot_entry_fraction"]) == 3
@@ -134,9 +135,11 @@ def test_seeds_train_together_and_match_single_runs(capsys, in_tmp):
     per_seed = {s: json.loads((group / f"seed{s}" / "summary.json").read_text()) for s in (2, 0)}
     assert aggregate["per_seed"] == {str(s): per_seed[s]["all_spots_fraction"] for s in (2, 0)}
     assert aggregate["min"] == min(aggregate["per_seed"].values())
+    assert not (group / "learning_curves.png").exists()  # one per seed directory
     for s in (2, 0):
         seed_dir = group / f"seed{s}"
-        for name in ("config.json", "metrics.jsonl", "summary.json", "trajectories.png", "tb", "policy"):
+        for name in ("config.json", "metrics.jsonl", "summary.json", "trajectories.png", "learning_curves.png",
+                     "tb", "policy"):
             assert (seed_dir / name).exists(), (s, name)
         assert not (seed_dir / "checkpoints").exists()  # --checkpoint-every 0: the policy export only
         assert json.loads((seed_dir / "config.json").read_text())["seed"] == s
