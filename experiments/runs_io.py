@@ -24,6 +24,7 @@ class PolicyRun:
     trained_here: bool = False
     run_plan: Any = None  # experiments.run.Plan for policies to train
     warm_start: str | None = None  # whose model-only warm-up a policy trained here continued
+    record: dict | None = None  # the run's config.json, once read
 
 
 def _json_normal(x: Any) -> Any:
@@ -62,34 +63,46 @@ def _saved_buffer_episodes(ckpt_dir: Path, step: int) -> int | None:
         absl_logger.setLevel(level)
 
 
-def read_run(path: Path, env_name: str, env_overrides: dict, allowed_methods: tuple[str, ...]) -> PolicyRun:
-    """Check a run directory (config.json, env, method, env set-up, a checkpoint); load nothing."""
-    from domcur_jax import checkpoint
-
+def read_record(path: Path, flag: str = "--runs") -> dict:
+    """A run directory's config.json (with at least env and method); bad input is a UsageError
+    whose message starts with ``flag path``."""
     config_path = path / "config.json"
     if not config_path.is_file():
-        raise UsageError(f"--runs {path}: not a run directory (no config.json)")
+        if (path / "seeds.json").is_file():
+            raise UsageError(f"{flag} {path} holds several seeds' runs; give one of them, e.g. {path / 'seed0'}")
+        raise UsageError(f"{flag} {path}: not a run directory (no config.json)")
     try:
         saved = json.loads(config_path.read_text())
-        run_env, method = saved["env"], saved["method"]
+        saved["env"], saved["method"]
     except (ValueError, KeyError, TypeError) as error:
-        raise UsageError(f"--runs {path}: unreadable config.json ({type(error).__name__}: {error})") from None
+        raise UsageError(f"{flag} {path}: unreadable config.json ({type(error).__name__}: {error})") from None
+    return saved
+
+
+def read_run(path: Path, env_name: str, env_overrides: dict, allowed_methods: tuple[str, ...],
+             flag: str = "--runs") -> PolicyRun:
+    """Check a run directory (config.json, env, method, env set-up, a checkpoint); load nothing.
+    ``PolicyRun.record`` is its config.json."""
+    from domcur_jax import checkpoint
+
+    saved = read_record(path, flag)
+    run_env, method = saved["env"], saved["method"]
     if run_env != env_name:
-        raise UsageError(f"--runs {path} is a {run_env!r} run, but --env is {env_name!r}")
+        raise UsageError(f"{flag} {path} is a {run_env!r} run, but --env is {env_name!r}")
     if method not in allowed_methods:
-        raise UsageError(f"--runs {path} trained method {method!r}; for {env_name} the evaluated policies are: "
+        raise UsageError(f"{flag} {path} trained method {method!r}; for {env_name} the evaluated policies are: "
                          f"{', '.join(allowed_methods)}")
     overrides = saved.get("env_overrides", {})
     if _json_normal(overrides) != _json_normal(env_overrides):
-        raise UsageError(f"--runs {path} was trained with env overrides {_json_normal(overrides)}, this evaluation "
+        raise UsageError(f"{flag} {path} was trained with env overrides {_json_normal(overrides)}, this evaluation "
                          f"uses {_json_normal(env_overrides)} (the preset's)")
     try:
         config = train_config_from_record(saved["train"])
     except (KeyError, TypeError, ValueError) as error:
-        raise UsageError(f"--runs {path}: config.json's train section does not fit this version ({error})") from None
+        raise UsageError(f"{flag} {path}: config.json's train section does not fit this version ({error})") from None
     if checkpoint.trained_state_dir(path) is None:
-        raise UsageError(f"--runs {path}: no checkpoint in {path / 'checkpoints'} (nor a policy export in {path / 'policy'})")
-    return PolicyRun(method=method, path=path, config=config)
+        raise UsageError(f"{flag} {path}: no checkpoint in {path / 'checkpoints'} (nor a policy export in {path / 'policy'})")
+    return PolicyRun(method=method, path=path, config=config, record=saved)
 
 
 def load_policy(run: PolicyRun, env_name: str, env_overrides: dict) -> PolicyRun:
