@@ -1,0 +1,243 @@
+"""Show what a trained policy does: its evaluation episodes as a video.
+
+    python -m experiments.render RUN_DIR [--episodes 4] [--steps N] [--out FILE.mp4|FILE.gif]
+                                 [--stills K] [--width 640] [--height 480]
+
+Replays the run's evaluation (``experiments.run_eval``: the seed's fixed evaluation key, the
+evaluation env and collect) with the policy restored from RUN_DIR (full checkpoints, or the lean
+``policy/`` export of ``--checkpoint-every 0``), so the episodes, their xi draws included, are
+those summary.json summarises; it says whether the replay matches summary.json. The first
+``--episodes`` episodes are shown one after another, ``--steps + 1`` frames each (the reset and
+every step; default: the whole episode), at the env's real time (1 / dt frames per second).
+
+MuJoCo envs (findbox, fetchslide, scene) are drawn by MuJoCo's offscreen renderer
+(``experiments.frames``), through the OpenGL backend that MUJOCO_GL names; unset, egl where a
+libEGL loads (a GPU, or Mesa's CPU renderer), else osmesa (``experiments.gl_backend``). With none
+available it prints one line saying what to install and exits with 2, writing nothing. spots is
+a matplotlib animation (``experiments.spots_animation``) and needs no OpenGL.
+
+Writes FILE (default RUN_DIR/episodes.mp4) and, with ``--stills K``, K evenly spaced frames as
+PNGs beside it (FILE's stem + ``_frame<index>.png``). Bad input (not a run directory, too many
+episodes or steps, another suffix) is one ``error:`` line and exit code 2, before anything is written.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from experiments.cli import ArgumentParser, UsageError, run_main
+from experiments.video import FORMATS
+
+MUJOCO_ENVS = ("findbox", "fetchslide", "scene")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = ArgumentParser(prog="python -m experiments.render",
+                       description="Render a trained policy's evaluation episodes (those of summary.json) as a video.",
+                       epilog="OpenGL (findbox, fetchslide, scene): MUJOCO_GL=egl (a GPU, or Mesa's EGL on a CPU) or "
+                              "osmesa (CPU); unset: egl where libEGL loads, else osmesa. spots needs none.")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="an experiments.run directory (one seed's)")
+    p.add_argument("--episodes", type=int, default=4, metavar="N", help="evaluation episodes to show, one after another (default 4)")
+    p.add_argument("--steps", type=int, metavar="N", help="show only the first N steps of each episode (default: all)")
+    p.add_argument("--out", metavar="FILE", help=f"the video, {' or '.join(FORMATS)} (default RUN_DIR/episodes.mp4)")
+    p.add_argument("--stills", type=int, default=0, metavar="K", help="also write K evenly spaced frames as PNGs beside the video")
+    p.add_argument("--width", type=int, default=640, help="frame width in pixels (MuJoCo envs; default 640)")
+    p.add_argument("--height", type=int, default=480, help="frame height in pixels (MuJoCo envs; default 480)")
+    return p
+
+
+@dataclasses.dataclass
+class Plan:
+    run: Any  # runs_io.PolicyRun, not loaded yet
+    env_name: str
+    env_overrides: dict
+    seed: int
+    eval_episodes: int
+    eval_steps: int  # steps of an evaluation episode
+    episodes: int
+    steps: int
+    out: Path
+    stills: int
+    width: int
+    height: int
+
+
+def plan_from_args(args: argparse.Namespace) -> Plan:
+    """Check everything (and, for a MuJoCo env, that OpenGL renders) before loading the policy."""
+    from experiments import runs_io
+
+    for name in ("episodes", "width", "height"):
+        if getattr(args, name) <= 0:
+            raise UsageError(f"--{name} must be a positive integer, got {getattr(args, name)}")
+    if args.steps is not None and args.steps <= 0:
+        raise UsageError(f"--steps must be a positive integer, got {args.steps}")
+    if args.stills < 0:
+        raise UsageError(f"--stills must be >= 0, got {args.stills}")
+    path = Path(args.run_dir)
+    record = runs_io.read_record(path, "RUN_DIR")
+    env_name, overrides = record["env"], record.get("env_overrides", {})
+    _import_mujoco(check_gl=env_name in MUJOCO_ENVS)  # first: MUJOCO_GL is read at this import
+    from domcur_jax.train import METHODS
+
+    run = runs_io.read_run(path, env_name, overrides, METHODS, flag="RUN_DIR")
+    eval_episodes = int(record.get("eval_episodes", 100))
+    if args.episodes > eval_episodes:
+        raise UsageError(f"--episodes {args.episodes}: the run evaluated {eval_episodes} episodes; "
+                         f"allowed: 1 to {eval_episodes}")
+    eval_steps = record.get("eval_steps") or _episode_length(env_name, overrides)
+    if args.steps is not None and args.steps > eval_steps:
+        raise UsageError(f"--steps {args.steps}: the evaluation episodes have {eval_steps} steps; "
+                         f"allowed: 1 to {eval_steps}")
+    out = Path(args.out) if args.out else path / "episodes.mp4"
+    if out.suffix not in FORMATS:
+        raise UsageError(f"--out {out}: unknown video format {out.suffix or '(none)'!r}; allowed: {', '.join(FORMATS)}")
+    if not out.parent.is_dir():
+        raise UsageError(f"--out {out}: no directory {out.parent}")
+    return Plan(run=run, env_name=env_name, env_overrides=overrides, seed=int(record.get("seed", 0)),
+                eval_episodes=eval_episodes, eval_steps=eval_steps, episodes=args.episodes,
+                steps=args.steps or eval_steps, out=out, stills=args.stills, width=args.width, height=args.height)
+
+
+def _episode_length(env_name: str, overrides: dict) -> int:
+    import envs
+
+    return envs.make(env_name, **overrides).episode_length
+
+
+def _import_mujoco(check_gl: bool) -> None:
+    """Import mujoco (and mjx, quietly); with ``check_gl`` first render a test frame. A MUJOCO_GL
+    mujoco refuses, or no working backend where one is needed, is a UsageError."""
+    from experiments import gl_backend
+    from experiments.cli import import_mjx_quietly
+
+    try:
+        if check_gl:
+            gl_backend.probe()
+        else:
+            import mujoco  # noqa: F401  (spots draws without OpenGL, but the envs import mujoco)
+    except gl_backend.NoGL as error:
+        raise UsageError(str(error)) from None
+    except RuntimeError as error:
+        raise UsageError(f"{error}; unset MUJOCO_GL or set it to egl or osmesa") from None
+    import_mjx_quietly()
+
+
+def replay(run: Any, env_name: str, env_overrides: dict, seed: int, eval_episodes: int,
+           eval_steps: int | None, record: Any = None) -> Any:
+    """The run's evaluation rollout again (its policy restored): ``eval_episodes`` episodes of
+    ``eval_steps`` steps from seed ``seed``'s evaluation key; ``record`` as in make_collect."""
+    import envs
+    from experiments import run_eval, runs_io
+
+    if run.ts is None:
+        runs_io.load_policy(run, env_name, env_overrides)
+    env = run_eval.evaluation_env(envs.make(env_name, **env_overrides), eval_steps)
+    collect = run_eval.evaluation_collect(env, run.config, eval_episodes, record=record)
+    return collect(run.ts, run_eval.evaluation_key(seed))
+
+
+def summary_mismatches(rollout: Any, summary: dict) -> list[str]:
+    """What of summary.json the replayed rollout does not reproduce (xi of the figure's episodes,
+    the mean r_cur per step); [] when it matches."""
+    import numpy as np
+
+    problems = []
+    xi_key = next((k for k in summary if k.startswith("eval_xi_first")), None)
+    if xi_key is not None:
+        expected = np.asarray(summary[xi_key], np.float64)
+        got = np.asarray(rollout.xi[: len(expected)], np.float64)
+        if got.shape != expected.shape or not np.allclose(got, expected, rtol=1e-6, atol=1e-7):
+            problems.append(f"xi of the first episodes {got.round(4).tolist()} != {expected.round(4).tolist()}")
+    r_cur = float(np.mean(np.asarray(rollout.eps_pre - rollout.eps_post)))
+    if "eval_mean_r_cur_per_step" in summary and not np.isclose(
+            r_cur, summary["eval_mean_r_cur_per_step"], rtol=1e-3, atol=1e-7):
+        problems.append(f"mean r_cur per step {r_cur:.6g} != {summary['eval_mean_r_cur_per_step']:.6g}")
+    return problems
+
+
+def _report_replay(rollout: Any, run_dir: Path) -> None:
+    path = run_dir / "summary.json"
+    if not path.is_file():
+        print(f"[domcur-jax] {path} is missing (the run was not evaluated): nothing to compare the replay with")
+        return
+    problems = summary_mismatches(rollout, json.loads(path.read_text()))
+    if problems:
+        print(f"[domcur-jax] warning: the replay differs from {path}: {'; '.join(problems)}")
+    else:
+        print(f"[domcur-jax] replayed the evaluation of {path} (same xi and mean r_cur)")
+
+
+def _title(plan: Plan) -> str:
+    return f"{plan.env_name} {plan.run.method} seed {plan.seed}: "
+
+
+def _mujoco_video(plan: Plan, env: Any, rollout: Any) -> tuple[int, list[Path]]:
+    import numpy as np
+
+    from experiments import video
+    from experiments.frames import MujocoFrames
+
+    xi = np.asarray(rollout.xi)
+    recorded = {k: np.asarray(v) for k, v in rollout.recorded.items()}
+    frames = MujocoFrames(env, plan.width, plan.height)
+
+    def labelled():
+        for b in range(plan.episodes):
+            xi_text = ", ".join(f"{v:.3g}" for v in xi[b])
+            for t, frame in enumerate(frames.episode(recorded, b, xi[b], plan.steps)):
+                yield video.label(frame, f"{_title(plan)}episode {b + 1}/{plan.episodes}  t = {t}/{plan.steps}  "
+                                         f"xi = ({xi_text})")
+
+    try:
+        return video.write(labelled(), plan.out, 1.0 / env.dt, plan.episodes * (plan.steps + 1), plan.stills)
+    finally:
+        frames.close()
+
+
+def execute(plan: Plan) -> dict:
+    import envs
+    import numpy as np
+
+    from domcur_jax import compilation_cache
+    from experiments import run_eval, spots_animation
+
+    compilation_cache.enable()
+    mujoco_env = plan.env_name in MUJOCO_ENVS
+    env = run_eval.evaluation_env(envs.make(plan.env_name, **plan.env_overrides), plan.eval_steps)
+    record = None
+    if mujoco_env:
+        from experiments.frames import recorder
+
+        record = recorder(env)
+    print(f"[domcur-jax] replaying {plan.eval_episodes} evaluation episodes of {plan.run.path} ...", flush=True)
+    rollout = replay(plan.run, plan.env_name, plan.env_overrides, plan.seed, plan.eval_episodes,
+                     plan.eval_steps, record)
+    _report_replay(rollout, plan.run.path)
+    if mujoco_env:
+        count, stills = _mujoco_video(plan, env, rollout)
+    else:
+        obs = np.asarray(rollout.obs)[:, : plan.episodes]
+        count, stills = spots_animation.write(env, obs, np.asarray(rollout.xi)[: plan.episodes], plan.out,
+                                              fps=1.0 / env.dt, steps=plan.steps, stills=plan.stills,
+                                              title=_title(plan))
+    print(f"[domcur-jax] wrote {plan.out} ({count} frames: {plan.episodes} episodes x {plan.steps + 1})")
+    for path in stills:
+        print(f"[domcur-jax] still: {path}")
+    return {"frames": count, "out": str(plan.out), "stills": [str(p) for p in stills]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from experiments import gl_backend
+
+    gl_backend.choose()  # MUJOCO_GL must be set before mujoco is first imported (plan_from_args)
+    from domcur_jax.checkpoint import CheckpointError
+
+    return run_main(build_parser(), plan_from_args, execute, argv, execute_errors=(CheckpointError,))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
