@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-import jax
 
 from domcur_jax.ppo import PPOConfig
 from domcur_jax.train import ModelConfig, TrainConfig
