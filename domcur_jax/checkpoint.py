@@ -87,6 +87,23 @@ def all_steps(directory: str | Path) -> list[int]:
         return sorted(manager.all_steps())
 
 
+def buffer_episodes(directory: str | Path, step: int) -> int | None:
+    """Episodes in checkpoint ``step``'s model buffer, read from its metadata (the capacity
+    depends on the devices it ran on), or None when the metadata does not say."""
+    absl_logger = logging.getLogger("absl")
+    level = absl_logger.level
+    absl_logger.setLevel(logging.ERROR)  # orbax warns about a metadata file it does not need here
+    try:
+        meta = ocp.StandardCheckpointer().metadata((Path(directory) / str(step) / "default").absolute())
+        tree = getattr(meta, "item_metadata", meta)
+        tree = getattr(tree, "tree", tree)
+        return 2 * int(tree["buffer"]["obs"].shape[0])  # obs (pairs, 2, T+1, obs_size)
+    except Exception:  # another metadata layout
+        return None
+    finally:
+        absl_logger.setLevel(level)
+
+
 def _is_read_leftover(unraisable: Any) -> bool:
     """A read coroutine orbax left pending when another read failed, or its closed loop."""
     code = getattr(unraisable.object, "cr_code", None)

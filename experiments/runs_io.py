@@ -42,26 +42,6 @@ def train_config_from_record(record: dict):
     return TrainConfig(ppo=ppo, model=model, **tuples(record))
 
 
-def _saved_buffer_episodes(ckpt_dir: Path, step: int) -> int | None:
-    """Episodes in the checkpoint's model buffer (its capacity depends on the device it ran on)."""
-    import logging
-
-    absl_logger = logging.getLogger("absl")
-    level = absl_logger.level
-    absl_logger.setLevel(logging.ERROR)  # orbax warns about a metadata file it does not need here
-    try:
-        import orbax.checkpoint as ocp
-
-        meta = ocp.StandardCheckpointer().metadata((ckpt_dir / str(step) / "default").absolute())
-        tree = getattr(meta, "item_metadata", meta)
-        tree = getattr(tree, "tree", tree)
-        return 2 * int(tree["buffer"]["obs"].shape[0])
-    except Exception:  # metadata layout differs: fall back to this device's capacity
-        return None
-    finally:
-        absl_logger.setLevel(level)
-
-
 def read_run(path: Path, env_name: str, env_overrides: dict, allowed_methods: tuple[str, ...]) -> PolicyRun:
     """Check a run directory (config.json, env, method, env set-up, a checkpoint); load nothing."""
     from domcur_jax import checkpoint
@@ -103,7 +83,7 @@ def load_policy(run: PolicyRun, env_name: str, env_overrides: dict) -> PolicyRun
     env = envs.make(env_name, **env_overrides)
     ckpt_dir = checkpoint.trained_state_dir(run.path)  # full checkpoints, or else the lean policy export
     step = checkpoint.latest_step(ckpt_dir)
-    capacity = _saved_buffer_episodes(ckpt_dir, step) or buffer_capacity(env, run.config)[0]
+    capacity = checkpoint.buffer_episodes(ckpt_dir, step) or buffer_capacity(env, run.config)[0]
     init_fn, _ = make_train(env, run.config, buffer_episodes=capacity)
     run.ts = checkpoint.restore(ckpt_dir, init_fn(jax.random.PRNGKey(0)))
     return run
