@@ -14,6 +14,7 @@ from flax import struct
 from domcur_jax import batching, bkf, ppo, rewards
 from domcur_jax.config import TrainConfig, make_model
 from domcur_jax.noise import coloured_normal
+from domcur_jax.sharding import Layout
 
 
 @struct.dataclass
@@ -42,7 +43,7 @@ class Rollout:
 
 
 def make_collect(
-    env: Any, config: TrainConfig, num_envs: int | None = None
+    env: Any, config: TrainConfig, num_envs: int | None = None, layout: Layout = Layout()
 ) -> Callable[..., Rollout]:
     """``collect(ts, key[, xi, random_envs]) -> Rollout``: Algorithm 1, lines 4-15.
 
@@ -50,6 +51,7 @@ def make_collect(
     ``num_envs``, to evaluate a trained policy the same way it was trained.
     ``random_envs`` ((num_envs,) bool, default none) marks episodes that take the random
     collector's actions instead of the policy's (``TrainConfig.model_random_fraction``).
+    ``layout`` splits the episodes over its devices (``domcur_jax.sharding``).
     """
     num_envs = config.num_envs if num_envs is None else num_envs
     method = rewards.method(config.method)
@@ -76,9 +78,9 @@ def make_collect(
         k_xi, k_reset, k_act = jax.random.split(key, 3)
         if xi is None:
             xi = sample_domain(jax.random.split(k_xi, num_envs))  # line 4
-        state = env_reset(jax.random.split(k_reset, num_envs), xi)  # line 5
+        state = layout.split(env_reset(jax.random.split(k_reset, num_envs), xi))  # line 5
         prior = model.prior(ts.model)  # line 6
-        belief = jax.tree.map(lambda p: jnp.broadcast_to(p, (num_envs,) + p.shape), prior)
+        belief = layout.split(jax.tree.map(lambda p: jnp.broadcast_to(p, (num_envs,) + p.shape), prior))
 
         def policy_actions(x: jax.Array, step_key: jax.Array, step_noise: jax.Array | None):
             if step_noise is None:  # white noise drawn per step (plain PPO)
@@ -126,7 +128,7 @@ def make_collect(
             noise = jnp.where(ts.iteration >= config.model_warmup, coloured, white)
         (final, _), out = jax.lax.scan(env_step_fn, (state, belief), (step_keys, noise))
         obs = jnp.concatenate([out.pop("obs"), final.obs[None]])
-        return Rollout(obs=obs, xi=xi, **out)
+        return Rollout(obs=layout.split(obs, axis=1), xi=layout.split(xi), **layout.split(out, axis=1))
 
     return collect
 

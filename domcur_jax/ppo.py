@@ -9,7 +9,7 @@ with the ramp too.
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from typing import Callable, Sequence
 
 import flax.linen as nn
 import jax
@@ -222,10 +222,12 @@ def update(
     optimizer: optax.GradientTransformation,
     clip: jax.Array | float,
     entropy_scale: jax.Array | float = 1.0,
+    place: Callable[[PPOBatch], PPOBatch] = lambda mb: mb,
 ) -> tuple[PPOParams, optax.OptState, dict]:
     """``config.epochs`` passes over ``batch`` in ``config.minibatches`` shuffled minibatches.
 
     N must be divisible by ``config.minibatches`` (checked when the config is built).
+    ``place`` lays out each minibatch (on several devices: split over them).
     """
     n = batch.weights.shape[0]
     size = n // config.minibatches
@@ -235,7 +237,7 @@ def update(
 
     def minibatch_step(carry, indices):
         params, opt_state = carry
-        mb = jax.tree.map(lambda x: x[indices], batch)
+        mb = place(jax.tree.map(lambda x: x[indices], batch))
         (_, info), grads = grad_fn(params, config, mb, clip, entropy_scale)
         updates, opt_state = optimizer.update(grads, opt_state, params)
         return (optax.apply_updates(params, updates), opt_state), info
@@ -272,9 +274,10 @@ def learn(
     clip: jax.Array | float,
     entropy_scale: jax.Array | float = 1.0,
     reward_normalization: bool = True,
+    place: Callable[[PPOBatch], PPOBatch] = lambda mb: mb,
 ) -> tuple[PPOParams, optax.OptState, RunningStats, dict]:
     """One PPO iteration on time-major trajectories: (optionally) normalise the rewards,
-    GAE with the current value net, flatten, then ``update``."""
+    GAE with the current value net, flatten, then ``update`` (``place`` as there)."""
     t = trajectories
     rewards = t.rewards
     if reward_normalization:
@@ -287,5 +290,5 @@ def learn(
         inputs=flat(t.inputs), actions=flat(t.actions), log_probs=flat(t.log_probs),
         advantages=flat(advantages), returns=flat(returns), weights=flat(t.weights),
     )
-    params, opt_state, info = update(params, opt_state, batch, key, config, optimizer, clip, entropy_scale)
+    params, opt_state, info = update(params, opt_state, batch, key, config, optimizer, clip, entropy_scale, place)
     return params, opt_state, return_stats, info

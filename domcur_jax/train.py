@@ -49,6 +49,7 @@ from domcur_jax.collect import Rollout, finite_episodes, make_collect, mask_nonf
 from domcur_jax.config import (METHODS, MODEL_CONTEXTS, POLICY_INPUTS, PREDICTION_HEADS, ModelConfig, TrainConfig,
                                make_model, model_schedule, policy_input_size)
 from domcur_jax.normalizer import RunningStats
+from domcur_jax.sharding import Layout, num_envs_error
 
 __all__ = [
     "METHODS", "MODEL_CONTEXTS", "POLICY_INPUTS", "PREDICTION_HEADS", "ModelConfig", "Rollout", "TrainConfig",
@@ -71,24 +72,33 @@ class TrainState:
     nonfinite_episodes: jax.Array  # () int32, episodes masked out so far
 
 
-def buffer_capacity(env: Any, config: TrainConfig) -> tuple[int, str | None]:
-    """Episodes the model buffer holds on this device, and a message if sized down."""
+def buffer_capacity(env: Any, config: TrainConfig, num_devices: int = 1) -> tuple[int, str | None]:
+    """Episodes the model buffer holds on ``num_devices`` devices (each keeps its share of the
+    pairs), and a message if sized down."""
     per_episode = episode_bytes(env.episode_length, env.obs_size, env.action_size)
-    capacity, message = fit_capacity(config.buffer_episodes, per_episode, device_memory_bytes())
+    memory = device_memory_bytes()
+    total = None if memory is None else memory * num_devices
+    capacity, message = fit_capacity(config.buffer_episodes, per_episode, total)
+    if (capacity // 2) % num_devices:  # each device holds the same number of pairs
+        whole = 2 * (capacity // 2 - (capacity // 2) % num_devices)
+        message = (f"{message}; " if message else "") + (
+            f"model buffer: {whole} episodes, not {capacity}, so that its pairs split evenly over "
+            f"{num_devices} devices")
+        capacity = whole
     if capacity < config.num_envs:
         raise ValueError(
-            f"the model buffer fits only {capacity} episodes on this device, fewer than "
+            f"the model buffer fits only {capacity} episodes on {num_devices} device(s), fewer than "
             f"num_envs={config.num_envs}; lower num_envs"
         )
     return capacity, message
 
 
 def make_model_update(
-    model: bkf.BKF, config: TrainConfig, optimizer: optax.GradientTransformation
+    model: bkf.BKF, config: TrainConfig, optimizer: optax.GradientTransformation, layout: Layout = Layout()
 ) -> Callable[..., tuple[Any, Any, jax.Array]]:
     """``update(nets, opt_state, stats, buffer, iteration, key) -> (nets, opt_state, loss)``:
     Algorithm 1, line 17, ``model_epochs`` passes (``model_warmup_epochs`` in the warm-up)
-    of Eq. 6 gradient steps on pairs sampled from the buffer."""
+    of Eq. 6 gradient steps on pairs sampled from the buffer (each batch split by ``layout``)."""
     schedule = model_schedule(config)
     model_grad = jax.value_and_grad(
         lambda nets, stats, obs, actions, weights, key: bkf.batch_loss(
@@ -103,7 +113,7 @@ def make_model_update(
         def grad_step(carry, step_key):
             nets, opt_state = carry
             k_sample, k_loss = jax.random.split(step_key)
-            obs, actions, weights = buffer.sample(k_sample, schedule.batch_pairs)
+            obs, actions, weights = layout.split(buffer.sample(k_sample, schedule.batch_pairs))
             (_, pred), grads = model_grad(nets, stats, obs, actions, weights, k_loss)
             updates, opt_state = optimizer.update(grads, opt_state, nets)
             return (optax.apply_updates(nets, updates), opt_state), pred
@@ -150,11 +160,15 @@ def iteration_metrics(
 
 
 def make_train(
-    env: Any, config: TrainConfig, buffer_episodes: int | None = None, donate_state: bool = True
+    env: Any, config: TrainConfig, buffer_episodes: int | None = None, donate_state: bool = True,
+    mesh: jax.sharding.Mesh | None = None,
 ) -> tuple[Callable[[jax.Array], TrainState], Callable[[TrainState], tuple[TrainState, dict]]]:
     """Build the jitted ``init_fn(key) -> TrainState`` and ``train_step(ts) -> (ts, metrics)``.
 
     ``buffer_episodes`` overrides the device-fitted capacity (``buffer_capacity``).
+    ``mesh`` (axis "envs", ``domcur_jax.sharding.make_mesh``) splits the episodes, the
+    learning batches and the model buffer over its devices; the result is the
+    single-device one up to float summation order (docs/architecture.md, "Several devices").
     With ``donate_state`` (the default) train_step donates its input state to XLA, so the
     new state is written into the old one's memory instead of copying the model buffer
     every call; the state passed in is then deleted (write ``ts, m = train_step(ts)``).
@@ -163,19 +177,25 @@ def make_train(
     """
     model = make_model(env, config)
     method = rewards.method(config.method)
-    capacity = buffer_episodes if buffer_episodes is not None else buffer_capacity(env, config)[0]
+    layout = Layout(mesh)
+    devices = layout.num_devices
+    capacity = buffer_episodes if buffer_episodes is not None else buffer_capacity(env, config, devices)[0]
+    if error := num_envs_error(config.num_envs, devices):
+        raise ValueError(error)
+    if (capacity // 2) % devices:
+        raise ValueError(f"the model buffer's {capacity // 2} episode pairs do not split evenly over {devices} devices")
     transitions = config.num_envs * env.episode_length
     if transitions % config.ppo.minibatches:
         raise ValueError(
             f"num_envs * episode_length = {transitions} must be divisible by "
             f"ppo.minibatches = {config.ppo.minibatches}"
         )
-    collect = make_collect(env, config)
+    collect = make_collect(env, config, layout=layout)
     policy_optimizer = ppo.make_optimizer(config.ppo)
     model_optimizer = optax.chain(
         optax.clip_by_global_norm(config.model.max_grad_norm), optax.adam(model_schedule(config).learning_rate)
     )
-    model_update = make_model_update(model, config, model_optimizer)
+    model_update = make_model_update(model, config, model_optimizer, layout)
     input_size = policy_input_size(env, config)
     half = config.num_envs // 2
     # Both episodes of the first model_random_pairs pairs (see TrainConfig); none by default.
@@ -187,7 +207,7 @@ def make_train(
         k_policy, k_model, k_rng = jax.random.split(key, 3)
         policy = ppo.init_params(k_policy, config.ppo, input_size, env.action_size)
         model_params = model.init_params(k_model)
-        return TrainState(
+        return layout.state(TrainState(
             policy=policy,
             policy_opt=policy_optimizer.init(policy),
             model=model_params,
@@ -198,7 +218,7 @@ def make_train(
             rng=k_rng,
             iteration=jnp.zeros((), jnp.int32),
             nonfinite_episodes=jnp.zeros((), jnp.int32),
-        )
+        ))
 
     def reward_terms(r: Rollout) -> rewards.RewardTerms:
         return method.reward_terms(
@@ -223,7 +243,7 @@ def make_train(
             clip = config.clip_at(ts.iteration)
             entropy_scale = clip / config.ppo.clip if config.ppo.clip > 0 else 1.0
             *learner, info = ppo.learn(*learner, trajectories, key, config.ppo, policy_optimizer, clip,
-                                       entropy_scale, config.reward_normalization)
+                                       entropy_scale, config.reward_normalization, layout.split)
             return tuple(learner), {**info, "clip": clip}
 
         def frozen(learner):
@@ -257,6 +277,7 @@ def make_train(
             return_stats=return_stats, buffer=buffer, rng=rng, iteration=ts.iteration + 1,
             nonfinite_episodes=ts.nonfinite_episodes + num_masked,
         )
-        return new_ts, {**ppo_info, **iteration_metrics(rollout, terms, reward, policy_valid, model_loss, num_masked)}
+        metrics = iteration_metrics(rollout, terms, reward, policy_valid, model_loss, num_masked)
+        return layout.state(new_ts), {**ppo_info, **metrics}
 
     return jax.jit(init_fn), jax.jit(train_step, donate_argnums=0 if donate_state else ())
