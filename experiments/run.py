@@ -27,6 +27,7 @@ import sys
 import time
 from typing import Any, Callable
 
+from domcur_jax.distributed import is_primary
 from experiments.cli import ArgumentParser, UsageError, run_main
 from experiments.run_files import RunFiles, Trainer, keep_earlier_results, seed_keys, write_atomically
 from experiments.run_plan import DEFAULTS, KEY_FIGURES, SEEDS_FILE, Plan, SeedsPlan, plan_from_args
@@ -70,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-envs", type=int, help="parallel episodes per iteration (default: the preset's)")
     p.add_argument("--eval-episodes", type=int, help="fresh evaluation episodes (default 100)")
     p.add_argument("--eval-steps", type=int, help="steps per evaluation episode (default: the training length)")
+    p.add_argument("--devices", type=int, metavar="N",
+                   help="split the parallel episodes and the model buffer over the first N devices (default: "
+                        "all visible, of every host of a multi-host run; README, 'Several devices and hosts')")
     p.add_argument("--checkpoint-every", type=int,
                    help="iterations between full checkpoints (default 100); 0 = none, only the final lean "
                         "policy export (policy/): small enough to copy, enough for experiments.evaluate, "
@@ -103,6 +107,7 @@ def _config_record(plan: Plan) -> dict:
         "env_overrides": plan.env_overrides,
         "train": dataclasses.asdict(plan.train_config),
         "backend": jax.default_backend(), "jax_version": jax.__version__,
+        "devices": plan.devices,  # of the first segment; a resume may use another count
     }
     if plan.seed_group is not None:
         record["seed_group"] = plan.seed_group
@@ -118,6 +123,8 @@ def _restore(plan: Plan, fresh: Any) -> Any:
     directory = plan.out / "checkpoints"
     restored = checkpoint.restore_intact(directory, fresh)
     for step, why in restored.skipped:
+        if not is_primary():  # one process moves it
+            continue
         moved = checkpoint.set_aside(directory, step)
         print(f"[domcur-jax] checkpoint {directory / str(step)} is unreadable ({why}); moved it to {moved} "
               f"and continue from {directory / str(restored.step)}")
@@ -135,7 +142,7 @@ def _start_state(plan: Plan, fresh: Any, warm_start: WarmStart | None) -> Any:
     plan.out.mkdir(parents=True, exist_ok=True)
     if plan.resume:
         record = json.loads((plan.out / "config.json").read_text())
-        if record["iterations"] != plan.iterations:
+        if record["iterations"] != plan.iterations and is_primary():
             record["iterations"] = plan.iterations
             write_atomically(plan.out / "config.json", json.dumps(record, indent=2))
         return _restore(plan, fresh)
@@ -146,8 +153,29 @@ def _start_state(plan: Plan, fresh: Any, warm_start: WarmStart | None) -> Any:
         record["warm_start"] = {"source": warm_start.source, "iteration": int(ts.iteration)}
         print(f"[domcur-jax] starting at iteration {int(ts.iteration)} from {warm_start.source}")
         checkpoint.save(plan.out / "checkpoints", ts)  # so that --resume works before the first periodic save
-    (plan.out / "config.json").write_text(json.dumps(record, indent=2))
+    if is_primary():
+        (plan.out / "config.json").write_text(json.dumps(record, indent=2))
     return ts
+
+
+def _buffer_episodes(plan: Plan, env: Any) -> int:
+    """The model buffer's capacity: a resumed run's from its checkpoint (so that it restores
+    on another device count too), a new run's fitted to the memory of its devices."""
+    from domcur_jax import checkpoint
+    from domcur_jax.train import buffer_capacity
+
+    directory = plan.out / "checkpoints"
+    saved = checkpoint.buffer_episodes(directory, checkpoint.latest_step(directory)) if plan.resume else None
+    if saved is None:
+        capacity, message = buffer_capacity(env, plan.train_config, plan.devices)
+        if message:
+            print(f"[domcur-jax] {message}")
+        return capacity
+    if (saved // 2) % plan.devices:
+        raise UsageError(f"--resume {plan.out}: the checkpoint's model buffer holds {saved // 2} episode pairs, "
+                         f"which do not split evenly over {plan.devices} devices; use --devices with a divisor "
+                         f"of {saved // 2}")
+    return saved
 
 
 def _warmup_warning(plan: Plan) -> str | None:
@@ -194,10 +222,11 @@ def _evaluate(plan: Plan, env: Any, collect: Callable, ts: Any, files: RunFiles,
         key_figure = KEY_FIGURES[plan.env_name]
         baseline = SUMMARIES[plan.env_name](env, random_collect(ts, eval_key))
         summary[f"random_policy_{key_figure}"] = baseline[key_figure]
-    figure_name, draw = plots.RUN_FIGURES[plan.env_name]
-    keep_earlier_results(plan.out, [figure_name, "summary.json"])
-    draw(env, rollout, plan.out / figure_name, title=f"{plan.env_name}: {plan.method} (5 evaluation episodes)")
-    (plan.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    if is_primary():
+        figure_name, draw = plots.RUN_FIGURES[plan.env_name]
+        keep_earlier_results(plan.out, [figure_name, "summary.json"])
+        draw(env, rollout, plan.out / figure_name, title=f"{plan.env_name}: {plan.method} (5 evaluation episodes)")
+        (plan.out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
 
 
@@ -264,7 +293,7 @@ def _nothing_to_do(plan: Plan | SeedsPlan) -> dict:
     --seeds directory's aggregate if a stop before it left it out)."""
     iterations = (plan.runs[0] if isinstance(plan, SeedsPlan) else plan).iterations
     path = plan.out / "summary.json"
-    if isinstance(plan, SeedsPlan) and not path.is_file():
+    if isinstance(plan, SeedsPlan) and not path.is_file() and is_primary():
         summaries = [json.loads((r.out / "summary.json").read_text()) for r in plan.runs]
         path.write_text(json.dumps(seeds_summary(plan.runs[0].env_name, summaries), indent=2))
         print(f"[domcur-jax] wrote the missing aggregate {path}")
@@ -285,12 +314,16 @@ def execute(plan: Plan | SeedsPlan, warm_start: WarmStart | None = None,
     import jax
 
     import envs
-    from domcur_jax import compilation_cache
-    from domcur_jax.train import buffer_capacity, make_collect, make_train
+    from domcur_jax import compilation_cache, sharding
+    from domcur_jax.train import make_collect, make_train
     from experiments.cli import Stopped
 
     runs = plan.runs if isinstance(plan, SeedsPlan) else [plan]
     is_batch = isinstance(plan, SeedsPlan)
+    if jax.process_count() > 1:  # every host has planned (checked the run directory) before any writes
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices("domcur-jax: planned")
     if warm_start is not None and (is_batch or plan.resume):
         raise ValueError("warm_start is for one new run")
     if all(r.finished for r in runs):
@@ -301,15 +334,13 @@ def execute(plan: Plan | SeedsPlan, warm_start: WarmStart | None = None,
     config = first.train_config
     seeds_text = f"seeds {' '.join(str(r.seed) for r in runs)}" if is_batch else f"seed {first.seed}"
     print(f"[domcur-jax] env={first.env_name} method={first.method} preset={first.preset_name} "
-          f"backend={jax.default_backend()} {seeds_text}: {config.num_envs} parallel episodes x "
-          f"{first.iterations} iterations (model-only warm-up: the first {config.model_warmup})")
-    capacity, message = buffer_capacity(env, config)
-    if message:
-        print(f"[domcur-jax] {message}")
-    init_fn, train_step = make_train(env, config, buffer_episodes=capacity)
+          f"backend={jax.default_backend()} devices={first.devices} {seeds_text}: {config.num_envs} parallel "
+          f"episodes x {first.iterations} iterations (model-only warm-up: the first {config.model_warmup})")
+    mesh = sharding.make_mesh(first.devices) if first.devices > 1 else None
+    init_fn, train_step = make_train(env, config, buffer_episodes=_buffer_episodes(first, env), mesh=mesh)
     trainer = Trainer.build(init_fn, train_step, is_batch)
     fresh = trainer.split(trainer.init(seed_keys([r.seed for r in runs])), len(runs))
-    if is_batch:
+    if is_batch and is_primary():
         plan.out.mkdir(parents=True, exist_ok=True)
         (plan.out / SEEDS_FILE).write_text(json.dumps({"seeds": plan.seeds}, indent=2))
     starts = [_start_state(r, f, warm_start) for r, f in zip(runs, fresh)]
@@ -332,8 +363,11 @@ def execute(plan: Plan | SeedsPlan, warm_start: WarmStart | None = None,
     segment_s = time.time() - segment_start
 
     eval_env = env.replace(episode_length=first.eval_steps) if first.eval_steps else env
-    collect = jax.jit(make_collect(eval_env, config, first.eval_episodes))
-    random_collect = jax.jit(make_collect(eval_env, dataclasses.replace(config, method="random"), first.eval_episodes))
+    # Whole on every device: the summaries read the episodes on the host (of every process).
+    whole = None if mesh is None else jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    collect = jax.jit(make_collect(eval_env, config, first.eval_episodes), out_shardings=whole)
+    random_config = dataclasses.replace(config, method="random")
+    random_collect = jax.jit(make_collect(eval_env, random_config, first.eval_episodes), out_shardings=whole)
     summaries = [_evaluate(r, eval_env, collect, s, f, f.wall_offset + segment_s, random_collect)
                  for r, s, f in zip(runs, states, files)]
     for summary in summaries:
@@ -344,17 +378,26 @@ def execute(plan: Plan | SeedsPlan, warm_start: WarmStart | None = None,
         print(f"[domcur-jax] run directory: {first.out}")
         return summaries[0]
     aggregate = seeds_summary(first.env_name, summaries)
-    keep_earlier_results(plan.out, ["summary.json"])
-    (plan.out / "summary.json").write_text(json.dumps(aggregate, indent=2))
+    if is_primary():
+        keep_earlier_results(plan.out, ["summary.json"])
+        (plan.out / "summary.json").write_text(json.dumps(aggregate, indent=2))
     print(json.dumps(aggregate, indent=2))
     print(f"[domcur-jax] run directories: {', '.join(str(r.out) for r in runs)}; aggregate: {plan.out / 'summary.json'}")
     return aggregate
 
 
 def main(argv: list[str] | None = None) -> int:
+    from domcur_jax import distributed
     from domcur_jax.checkpoint import CheckpointError  # a mismatched checkpoint: one clear line
-    from experiments.cli import import_mjx_quietly
+    from experiments.cli import USAGE_ERROR, import_mjx_quietly
 
+    try:  # before anything touches a device
+        joined = distributed.initialize()
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return USAGE_ERROR
+    if joined:
+        print(f"[domcur-jax] multi-host run: {joined}")
     import_mjx_quietly()
     return run_main(build_parser(), plan_from_args, execute, argv, interruptible=True,
                     execute_errors=(CheckpointError, UsageError))

@@ -71,11 +71,11 @@ def write_atomically(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
-def truncate_metrics(path: Path, iteration: int) -> float:
-    """Keep the lines of iterations 1..``iteration`` in metrics.jsonl (dropping a line cut
-    short by a kill); returns the kept last line's wall_s, the training time so far."""
+def kept_metrics(path: Path, iteration: int) -> tuple[list[str], float]:
+    """metrics.jsonl's lines of iterations 1..``iteration`` (without a line cut short by a
+    kill), and the last one's wall_s, the training time so far."""
     if not path.is_file():
-        return 0.0
+        return [], 0.0
     kept, wall_s = [], 0.0
     for line in path.read_text().splitlines():
         try:
@@ -85,6 +85,14 @@ def truncate_metrics(path: Path, iteration: int) -> float:
         if record.get("iteration", iteration + 1) <= iteration:
             kept.append(line)
             wall_s = record.get("wall_s", wall_s)
+    return kept, wall_s
+
+
+def truncate_metrics(path: Path, iteration: int) -> float:
+    """Keep the lines of iterations 1..``iteration`` in metrics.jsonl; returns their wall_s."""
+    if not path.is_file():
+        return 0.0
+    kept, wall_s = kept_metrics(path, iteration)
     write_atomically(path, "".join(line + "\n" for line in kept))
     return wall_s
 
@@ -106,23 +114,29 @@ class RunFiles:
     """The files one run directory accumulates while training: metrics.jsonl, TensorBoard
     events, full checkpoints (every ``checkpoint_every`` iterations) and the policy export.
     Resumed at iteration ``start``, the logs are cut back to it first (TensorBoard through
-    purge_step), so every iteration is logged once, and wall_s goes on from the kept time."""
+    purge_step), so every iteration is logged once, and wall_s goes on from the kept time.
+    In a multi-host run only the primary process writes logs; every process saves the
+    checkpoints (orbax writes each process's shards)."""
 
     def __init__(self, plan: Plan, steps_per_iteration: int, start: int):
         from tensorboardX import SummaryWriter
 
+        from domcur_jax.distributed import is_primary
+
         self.plan = plan
         self.steps_per_iteration = steps_per_iteration
         metrics_path = plan.out / "metrics.jsonl"
-        self.wall_offset = truncate_metrics(metrics_path, start) if plan.resume else 0.0
-        self.log = open(metrics_path, "a")
-        self.writer = SummaryWriter(str(plan.out / "tb"), purge_step=start + 1 if plan.resume else None)
-        self.metrics: dict[str, float] = self._last_metrics(metrics_path)
-
-    @staticmethod
-    def _last_metrics(path: Path) -> dict:
-        lines = path.read_text().splitlines() if path.is_file() else []
-        return json.loads(lines[-1]) if lines else {}
+        self.primary = is_primary()
+        self.wall_offset = 0.0
+        if plan.resume:  # the primary cuts the log back; other processes of a multi-host run only read it
+            cut = truncate_metrics(metrics_path, start) if self.primary else kept_metrics(metrics_path, start)[1]
+            self.wall_offset = cut
+        kept = kept_metrics(metrics_path, start)[0]
+        self.metrics: dict[str, float] = json.loads(kept[-1]) if kept else {}
+        self.log = open(metrics_path, "a") if self.primary else None
+        self.writer = None
+        if self.primary:
+            self.writer = SummaryWriter(str(plan.out / "tb"), purge_step=start + 1 if plan.resume else None)
 
     @property
     def checkpoints(self) -> Path:
@@ -134,11 +148,13 @@ class RunFiles:
         metrics["iteration"] = iteration
         metrics["env_steps"] = iteration * self.steps_per_iteration
         metrics["wall_s"] = self.wall_offset + segment_s
+        self.metrics = metrics
+        if not self.primary:
+            return
         self.log.write(json.dumps(metrics) + "\n")
         self.log.flush()
         for key, value in metrics.items():
             self.writer.add_scalar(f"train/{key}", value, iteration)
-        self.metrics = metrics
 
     def periodic_checkpoint(self, ts: Any, iteration: int) -> None:
         every = self.plan.checkpoint_every
@@ -150,7 +166,8 @@ class RunFiles:
 
         if self.plan.checkpoint_every:
             checkpoint.save(self.checkpoints, ts)
-        self.writer.flush()
+        if self.writer is not None:
+            self.writer.flush()
 
     def finish(self, ts: Any) -> None:
         """The final full checkpoint (unless --checkpoint-every 0) and the policy export."""
@@ -161,5 +178,6 @@ class RunFiles:
         self.close()
 
     def close(self) -> None:
-        self.writer.close()
-        self.log.close()
+        if self.primary:
+            self.writer.close()
+            self.log.close()

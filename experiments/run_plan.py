@@ -43,6 +43,7 @@ class Plan:
     env_overrides: dict = dataclasses.field(default_factory=dict)
     seed_group: list[int] | None = None  # the seeds it was trained with, under one vmap
     finished: bool = False  # resumed with nothing left to do: trained and evaluated
+    devices: int = 1  # devices its episodes are split over (--devices; not recorded as a setting)
 
 
 @dataclasses.dataclass
@@ -71,7 +72,7 @@ def _is_seeds_dir(path: Path) -> bool:
 
 
 def _check_numbers(args: argparse.Namespace) -> None:
-    for name in ("iterations", "num_envs", "eval_episodes", "eval_steps"):
+    for name in ("iterations", "num_envs", "eval_episodes", "eval_steps", "devices"):
         _positive("--" + name.replace("_", "-"), getattr(args, name))
     if args.checkpoint_every is not None and args.checkpoint_every < 0:
         raise UsageError(f"--checkpoint-every must be >= 0, got {args.checkpoint_every}")
@@ -105,9 +106,35 @@ def _given(args: argparse.Namespace, name: str) -> Any:
 def plan_from_args(args: argparse.Namespace) -> Plan | SeedsPlan:
     """Validate everything and decide what to do; raises UsageError, writes nothing."""
     _check_numbers(args)
-    if args.resume:
-        return _plan_resume(args)
-    return _plan_new(args)
+    plan = _plan_resume(args) if args.resume else _plan_new(args)
+    runs = plan.runs if isinstance(plan, SeedsPlan) else [plan]
+    if not all(run.finished for run in runs):
+        devices = _devices(args.devices, runs[0].train_config.num_envs)
+        for run in runs:
+            run.devices = devices
+    return plan
+
+
+def _hosts() -> int:
+    import jax
+
+    return jax.process_count()
+
+
+def _devices(requested: int | None, num_envs: int) -> int:
+    """The devices a run splits its episodes over: ``--devices`` or every visible one (of
+    every host); num_envs must split evenly over them."""
+    import jax
+
+    from domcur_jax.sharding import num_envs_error
+
+    visible = jax.device_count()
+    if requested is not None and requested > visible:
+        raise UsageError(f"--devices {requested}: only {visible} device(s) visible")
+    count = requested or visible
+    if error := num_envs_error(num_envs, count):
+        raise UsageError(error)
+    return count
 
 
 def _plan_new(args: argparse.Namespace) -> Plan | SeedsPlan:
@@ -140,6 +167,8 @@ def _plan_new(args: argparse.Namespace) -> Plan | SeedsPlan:
             train_config=train_config, env_overrides=dict(preset.env_overrides), seed_group=seed_group,
         )
 
+    if args.out is None and _hosts() > 1:  # the default name has the time, which differs between hosts
+        raise UsageError("a multi-host run needs --out: one run directory that every host sees")
     if args.seeds is None:
         seed = _given(args, "seed")
         out = Path(args.out) if args.out else Path("runs") / f"{env_name}-{method}-seed{seed}-{stamp}"
