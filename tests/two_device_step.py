@@ -70,7 +70,7 @@ def main(out: Path) -> None:
         if run_mesh is not None:
             buffer = ts.buffer.obs
             facts["buffer_devices"] = len(buffer.sharding.device_set)
-            facts["buffer_spec"] = list(buffer.sharding.spec)
+            facts["buffer_spec"] = list(getattr(buffer.sharding, "spec", ()))  # none: not on a mesh
             facts["buffer_shard_pairs"] = sorted(s.data.shape[0] for s in buffer.addressable_shards)
             facts["buffer_pairs"] = buffer.shape[0]
             facts["policy_replicated"] = ts.policy.log_std.sharding.is_fully_replicated
@@ -80,7 +80,7 @@ def main(out: Path) -> None:
     rollout = collect(init_fn(jax.random.PRNGKey(0)), jax.random.PRNGKey(1))
     facts["rollout_shard_episodes"] = sorted(s.data.shape[1] for s in rollout.obs.addressable_shards)
     seeds = jax.jit(jax.vmap(init_fn))(jax.random.split(jax.random.PRNGKey(0), 2))
-    facts["seeds_buffer_spec"] = list(seeds.buffer.obs.sharding.spec)
+    facts["seeds_buffer_spec"] = list(getattr(seeds.buffer.obs.sharding, "spec", ()))
     facts["axis"] = AXIS
     np.savez(out, **arrays)
     out.with_suffix(".json").write_text(json.dumps(facts))
