@@ -163,3 +163,32 @@ def test_cli_on_two_devices_with_seeds_resumes_on_one(tmp_path, monkeypatch, cap
         assert int(resumed.iteration) == int(straight.iteration) == 3
         for x, y in zip(jax.tree.leaves(resumed), jax.tree.leaves(straight)):
             np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=RTOL, atol=ATOL)
+
+
+def test_cli_on_two_processes_writes_each_file_once(tmp_path):
+    """Two processes of one CPU device each, joined through JAX_COORDINATOR_ADDRESS /
+    JAX_NUM_PROCESSES / JAX_PROCESS_ID, as two hosts would be."""
+    import socket
+
+    with socket.socket() as s:  # a free port for the coordinator
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    argv = [sys.executable, "-m", "experiments.run"] + TINY + ["--iterations", "1", "--checkpoint-every", "1",
+                                                               "--out", "run"]
+    processes = []
+    for i in range(2):
+        env = dict(os.environ, JAX_COORDINATOR_ADDRESS=f"localhost:{port}", JAX_NUM_PROCESSES="2",
+                   JAX_PROCESS_ID=str(i), PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        env.pop("XLA_FLAGS", None)
+        processes.append(subprocess.Popen(argv, cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                                          stderr=subprocess.PIPE, text=True))
+    outputs = [p.communicate(timeout=900) for p in processes]
+    for i, (p, (out, err)) in enumerate(zip(processes, outputs)):
+        assert p.returncode == 0, err[-3000:]
+        assert f"process {i} of 2 (explicit): 1 local of 2 devices" in out and "devices=2 seed 0" in out
+    run_dir = tmp_path / "run"
+    assert len((run_dir / "metrics.jsonl").read_text().splitlines()) == 1  # process 0 logs, once
+    assert json.loads((run_dir / "config.json").read_text())["devices"] == 2
+    from domcur_jax import checkpoint
+
+    assert checkpoint.all_steps(run_dir / "checkpoints") == [1] and (run_dir / "summary.json").is_file()
