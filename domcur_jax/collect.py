@@ -14,6 +14,7 @@ from flax import struct
 from domcur_jax import batching, bkf, ppo, rewards
 from domcur_jax.config import TrainConfig, make_model
 from domcur_jax.noise import coloured_normal
+from domcur_jax.sharding import Layout
 
 
 @struct.dataclass
@@ -46,7 +47,7 @@ class Rollout:
 
 def make_collect(
     env: Any, config: TrainConfig, num_envs: int | None = None,
-    record: Callable[[Any], Any] | None = None,
+    record: Callable[[Any], Any] | None = None, layout: Layout = Layout(),
 ) -> Callable[..., Rollout]:
     """``collect(ts, key[, xi, random_envs]) -> Rollout``: Algorithm 1, lines 4-15.
 
@@ -56,6 +57,7 @@ def make_collect(
     collector's actions instead of the policy's (``TrainConfig.model_random_fraction``).
     ``record(env_state) -> pytree`` (one env's state, unbatched) adds ``Rollout.recorded``:
     what it returns for the reset state and after every step, without changing the rest.
+    ``layout`` splits the episodes over its devices (``domcur_jax.sharding``).
     """
     num_envs = config.num_envs if num_envs is None else num_envs
     method = rewards.method(config.method)
@@ -83,9 +85,9 @@ def make_collect(
         k_xi, k_reset, k_act = jax.random.split(key, 3)
         if xi is None:
             xi = sample_domain(jax.random.split(k_xi, num_envs))  # line 4
-        state = env_reset(jax.random.split(k_reset, num_envs), xi)  # line 5
+        state = layout.split(env_reset(jax.random.split(k_reset, num_envs), xi))  # line 5
         prior = model.prior(ts.model)  # line 6
-        belief = jax.tree.map(lambda p: jnp.broadcast_to(p, (num_envs,) + p.shape), prior)
+        belief = layout.split(jax.tree.map(lambda p: jnp.broadcast_to(p, (num_envs,) + p.shape), prior))
 
         def policy_actions(x: jax.Array, step_key: jax.Array, step_noise: jax.Array | None):
             if step_noise is None:  # white noise drawn per step (plain PPO)
@@ -138,7 +140,7 @@ def make_collect(
         if record_batch is not None:  # the reset state first, then the stepped ones
             out["recorded"] = jax.tree.map(lambda first, rest: jnp.concatenate([first[None], rest]),
                                            record_batch(state), out["recorded"])
-        return Rollout(obs=obs, xi=xi, **out)
+        return Rollout(obs=layout.split(obs, axis=1), xi=layout.split(xi), **layout.split(out, axis=1))
 
     return collect
 

@@ -21,11 +21,13 @@ def evaluation_env(env: Any, eval_steps: int | None) -> Any:
     return env.replace(episode_length=eval_steps) if eval_steps else env
 
 
-def evaluation_collect(env: Any, config: Any, episodes: int, record: Callable | None = None) -> Callable:
+def evaluation_collect(env: Any, config: Any, episodes: int, record: Callable | None = None,
+                       out_shardings: Any = None) -> Callable:
     """jitted ``collect(ts, key) -> Rollout`` of ``episodes`` evaluation episodes of ``env``
-    (the evaluation env); ``record`` as in ``domcur_jax.collect.make_collect``."""
+    (the evaluation env); ``record`` as in ``domcur_jax.collect.make_collect``;
+    ``out_shardings`` (e.g. replicated over a mesh) as in ``jax.jit``."""
     import jax
 
     from domcur_jax.collect import make_collect
 
-    return jax.jit(make_collect(env, config, episodes, record=record))
+    return jax.jit(make_collect(env, config, episodes, record=record), out_shardings=out_shardings)

@@ -43,26 +43,6 @@ def train_config_from_record(record: dict):
     return TrainConfig(ppo=ppo, model=model, **tuples(record))
 
 
-def _saved_buffer_episodes(ckpt_dir: Path, step: int) -> int | None:
-    """Episodes in the checkpoint's model buffer (its capacity depends on the device it ran on)."""
-    import logging
-
-    absl_logger = logging.getLogger("absl")
-    level = absl_logger.level
-    absl_logger.setLevel(logging.ERROR)  # orbax warns about a metadata file it does not need here
-    try:
-        import orbax.checkpoint as ocp
-
-        meta = ocp.StandardCheckpointer().metadata((ckpt_dir / str(step) / "default").absolute())
-        tree = getattr(meta, "item_metadata", meta)
-        tree = getattr(tree, "tree", tree)
-        return 2 * int(tree["buffer"]["obs"].shape[0])
-    except Exception:  # metadata layout differs: fall back to this device's capacity
-        return None
-    finally:
-        absl_logger.setLevel(level)
-
-
 def read_record(path: Path, flag: str = "--runs") -> dict:
     """A run directory's config.json (with at least env and method); bad input is a UsageError
     whose message starts with ``flag path``."""
@@ -116,7 +96,7 @@ def load_policy(run: PolicyRun, env_name: str, env_overrides: dict) -> PolicyRun
     env = envs.make(env_name, **env_overrides)
     ckpt_dir = checkpoint.trained_state_dir(run.path)  # full checkpoints, or else the lean policy export
     step = checkpoint.latest_step(ckpt_dir)
-    capacity = _saved_buffer_episodes(ckpt_dir, step) or buffer_capacity(env, run.config)[0]
+    capacity = checkpoint.buffer_episodes(ckpt_dir, step) or buffer_capacity(env, run.config)[0]
     init_fn, _ = make_train(env, run.config, buffer_episodes=capacity)
     run.ts = checkpoint.restore(ckpt_dir, init_fn(jax.random.PRNGKey(0)))
     return run
