@@ -4,6 +4,7 @@
 #   2. findbox: probe both heads, derive c_f, train seeds (experiments/gpu/findbox_session.py);
 #   3. spots --preset paper, 4 seeds at the cpu preset's size.
 # Each step runs only if the time it needs is left of SECONDS.
+# The wheels (../shared/tools/gpu-wheels.sh) must include pyopengl, which MuJoCo's EGL renderer imports.
 # Usage (after the wheel install line): bash experiments/gpu/session.sh OUT [SECONDS] [FINDBOX_ITERATIONS]
 set -u
 out=$1; budget=${2:-570}; iterations=${3:-60}
