@@ -70,6 +70,7 @@ class Env:
     """
 
     name: str = "env"
+    uses_mjx: bool = False  # MuJoCo-MJX physics (domcur_jax.xla_cpu says why that matters on a CPU)
     obs_size: int
     action_size: int
     xi_size: int
@@ -85,6 +86,14 @@ class Env:
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         raise NotImplementedError
+
+    def nominal_next_obs(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """The next observation the env's own controller aims for from ``obs`` under ``action``
+        (one environment, unbatched; pure). A model with ``ModelConfig.target="residual"``
+        predicts only what this does not explain, s' - nominal_next_obs(s, a). The default,
+        ``obs`` itself, makes that residual the plain state change s' - s."""
+        del action
+        return obs
 
     @classmethod
     def from_overrides(cls, **overrides: Any) -> "Env":

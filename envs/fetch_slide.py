@@ -158,6 +158,7 @@ class FetchSlide(Env):
     name: str = "fetchslide"
     # On the CPU, MJX under vmap runs ~10x slower than lax.map (benchmarks/RESULTS.md).
     preferred_cpu_batching = "map"
+    uses_mjx = True
     episode_length: int = 50
     dt: float = 0.04
     action_limit: float = 1.0
@@ -368,6 +369,14 @@ class FetchSlide(Env):
             },
             physics=state.physics.replace(data=data),
         )
+
+    def nominal_next_obs(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """The gripper's commanded motion: position + ``displacement_scale`` x the clipped
+        action, at that displacement per ``dt``; the puck's part unchanged, so a residual
+        model predicts the puck's whole motion and only the gripper's lag beside it."""
+        displacement = self.displacement_scale * jnp.clip(action[:3], -self.action_limit, self.action_limit)
+        obs = jnp.asarray(obs)
+        return obs.at[GRIPPER_POS].add(displacement).at[GRIPPER_VEL].set(displacement / self.dt)
 
     # --- observation and helpers --------------------------------------------------------
     def _observe(self, data: mjx.Data) -> jax.Array:

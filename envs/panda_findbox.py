@@ -27,9 +27,12 @@ Controller (one control step of ``dt`` = 0.02 s, ``substeps`` physics steps of d
    limit: |v| ≤ sqrt(2·a_brake·distance). The result is clipped to ``action_limit`` again,
    so near a limit at speed the MJCF joint range (limited="true") does the rest. The
    shaping is a deterministic function of (q, q̇, action), so transitions stay Markov.
-3. The reference is integrated from the *current* state over the control step,
-   q_ref(τ) = q + q̇·τ + ½·a·τ², q̇_ref(τ) = q̇ + a·τ, τ ∈ [0, dt) evaluated at each physics
-   substep (at τ = dt this is the spec's q + q̇·dt + ½·a·dt², q̇ + a·dt). Because the
+3. The reference is integrated from the *current* state over the control step, the way
+   the simulator integrates (semi-implicit Euler, substep h = dt / substeps):
+   q_ref(τ) = q + q̇·τ + ½·a·τ·(τ + h), q̇_ref(τ) = q̇ + a·τ at τ = k·h of each substep k,
+   so free motion under the feed-forward below follows it exactly (the spec's continuous
+   q + q̇·dt + ½·a·dt² differs by a·dt²/(2n), which the PD would fight every step).
+   ``nominal_next_obs`` is its end, (q + q̇·dt + (n+1)/(2n)·a·dt², q̇ + a·dt). Because the
    reference restarts from the measured state every control step, tracking errors never
    accumulate across steps: the arm is compliant (a push into the box yields, it does not
    wind up).
@@ -40,8 +43,8 @@ Controller (one control step of ``dt`` = 0.02 s, ``substeps`` physics steps of d
    on by default; without it low gains would track poorly everywhere and contact would be
    hard to tell from plain lag). Gains are about a tenth of Franka's example joint
    impedance gains ("low-gain"): Kp = (60, 60, 60, 60, 25, 15, 5) N m/rad,
-   Kd = (8, 8, 8, 8, 3, 2, 1) N m s/rad. In free space the arm then follows the
-   commanded motion to ~2e-4 rad (semi-implicit Euler discretisation); in contact the
+   Kd = (8, 8, 8, 8, 3, 2, 1) N m s/rad. In free space the arm then ends each step at
+   ``nominal_next_obs`` up to float round-off (~1e-6 of the state change); in contact the
    feed-forward and the low-gain PD give a bounded push (measured: ~10 N pressing on the
    box top at full command, ~100 N for one step at impact).
 5. Each substep is one MJX step split open (fwd_position, fwd_velocity, control from the
@@ -85,16 +88,14 @@ Choices where the spec is silent
   flange and hand, and the forearm side of link 4) against box and table; the elbow geoms
   cannot reach either and carry mass only (12 pairs instead of 16).
 
-CPU performance note (2-core dev machine, JAX 0.10.2, mujoco-mjx 3.17.0): batch this env with
-``lax.map`` on the CPU (``preferred_cpu_batching``); ``vmap`` is over 10x slower there. An earlier
-measurement found XLA:CPU's fusion pass slowing an MJX step inside nested loops ~15x, fixed by
-``XLA_FLAGS=--xla_disable_hlo_passes=fusion``; with the current rollout (``lax.scan`` of
-``lax.map``) the default flags were faster (3,302 vs 676 env steps/s at 16 envs,
-benchmarks/RESULTS.md), so no flag is set. GPU not affected.
+CPU performance: batch this env with ``lax.map`` on the CPU (``preferred_cpu_batching``; ``vmap``
+is over 10x slower there), and run it with XLA:CPU's fusion emitters off (``uses_mjx``: the
+command-line tools set ``domcur_jax.xla_cpu.MJX_FLAGS``), without which a rollout of smooth
+motions runs up to ~100x slower (benchmarks/RESULTS.md#mjx-on-the-cpu-fusion-emitters).
 
 Helpers for plotting and analysis: ``ee_position(state)`` (tool centre point, world, m),
 ``box_position(state)``, ``box_half_size``, ``contact_forces(state)``,
-``reference(state, action)`` (the (q, q̇) the step will aim for).
+``nominal_next_obs(obs, action)`` (the (q, q̇) the step will aim for).
 """
 from __future__ import annotations
 
@@ -134,6 +135,7 @@ class PandaFindBox(Env):
     name: str = "findbox"
     # On the CPU, MJX under vmap runs ~10x slower than lax.map (benchmarks/RESULTS.md).
     preferred_cpu_batching = "map"
+    uses_mjx = True
     episode_length: int = 250
     dt: float = 0.02
     action_limit: float = 5.0  # rad/s², desired joint acceleration clip
@@ -257,11 +259,15 @@ class PandaFindBox(Env):
         """(robot–box, robot–table) summed contact-force norms (N) of the last substep."""
         return self._contact_forces(state.physics)
 
-    def reference(self, state: EnvState, action: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """(q_ref, q̇_ref) at the end of the coming step: where the arm is sent."""
-        q, qd = state.obs[:NUM_JOINTS], state.obs[NUM_JOINTS:]
+    def nominal_next_obs(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """Where the controller sends the arm in the coming step: the commanded acceleration
+        integrated as the simulator integrates (semi-implicit Euler over ``substeps``), so
+        q' = q + q̇·dt + (n+1)/(2n)·a·dt² and q̇' = q̇ + a·dt. Free motion arrives there up to
+        the low-gain tracking error; contact is what makes s' depart from it."""
+        q, qd = obs[:NUM_JOINTS], obs[NUM_JOINTS:]
         a = self._shape_acceleration(q, qd, self._clip_action(action))
-        return q + qd * self.dt + 0.5 * a * self.dt**2, qd + a * self.dt
+        n = self.substeps
+        return jnp.concatenate([q + qd * self.dt + (n + 1) / (2 * n) * a * self.dt**2, qd + a * self.dt])
 
     # --- protocol -------------------------------------------------------------------
     def sample_domain(self, key: jax.Array) -> jax.Array:
@@ -294,7 +300,7 @@ class PandaFindBox(Env):
 
         def substep(d: mjx.Data, k: jax.Array) -> tuple[mjx.Data, jax.Array]:
             tau = k * h
-            q_ref = q0 + qd0 * tau + 0.5 * accel * tau**2
+            q_ref = q0 + qd0 * tau + 0.5 * accel * tau * (tau + h)  # semi-implicit Euler's own integral
             qd_ref = qd0 + accel * tau
             d = mjx.fwd_position(m, d)
             d = mjx.fwd_velocity(m, d)

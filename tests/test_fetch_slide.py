@@ -188,6 +188,24 @@ def test_gripper_follows_commanded_displacement(env, rollout):
     assert not np.any(traj.done) and np.array_equal(traj.t[0], np.arange(1, T + 1))
 
 
+def test_nominal_next_obs_is_the_commanded_gripper_motion_and_leaves_the_puck(env, rollout):
+    actions = np.zeros((B, T, 4), np.float32)
+    actions[:, :, :3] = [0.8, -0.4, 0.2]
+    start, traj = rollout(np.full((B, 1), 0.2, np.float32), FAR_PUCK_XY, actions)
+    obs = np.concatenate([start.obs[:, None], traj.obs], axis=1)  # (B, T+1, 12)
+    nominal = np.asarray(jax.vmap(jax.vmap(env.nominal_next_obs))(obs[:, :-1], actions))
+    step = 0.05 * np.array([0.8, -0.4, 0.2])
+    np.testing.assert_allclose(nominal[..., 0:3], obs[:, :-1, 0:3] + step, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(nominal[..., 3:6], np.broadcast_to(step / env.dt, nominal[..., 3:6].shape), rtol=1e-6)
+    np.testing.assert_array_equal(nominal[..., 6:], obs[:, :-1, 6:])
+    # Once the gripper moves at the commanded speed, the residual of its part is its lag alone.
+    moving = slice(5, T)
+    residual = np.abs(obs[:, 1:, 0:3] - nominal[..., 0:3])[:, moving]
+    assert residual.max() < 0.1 * np.abs(step).max()
+    clipped = np.asarray(env.nominal_next_obs(obs[0, 0], jnp.array([3.0, 0.0, 0.0, 0.0])))
+    np.testing.assert_allclose(clipped[0], obs[0, 0, 0] + 0.05, atol=1e-6)
+
+
 def test_random_and_extreme_actions_stay_finite_and_nan_does_not_crash(env, rollout):
     key = jax.random.PRNGKey(7)
     k1, k2 = jax.random.split(key)

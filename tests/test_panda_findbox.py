@@ -56,12 +56,14 @@ def _rollout_fn(env):
         def body(s, u_t):
             q, qd = s.obs[:7], s.obs[7:]
             a = kp * (q_target - q) - kd * qd + u_t
-            q_ref, qd_ref = env.reference(s, a)
+            nominal = env.nominal_next_obs(s.obs, a)
+            q_ref, qd_ref = nominal[:7], nominal[7:]
             s2 = env.step(s, a)
             box_f, table_f = env.contact_forces(s2)
             out = {
                 "obs": s2.obs,
                 "action": a,
+                "residual_ratio": jnp.linalg.norm(s2.obs - nominal) / jnp.linalg.norm(s2.obs - s.obs),
                 "q_err": jnp.max(jnp.abs(s2.obs[:7] - q_ref)),
                 "qd_err": jnp.max(jnp.abs(s2.obs[7:] - qd_ref)),
                 "contact_cost": s2.info["contact_cost"],
@@ -209,6 +211,15 @@ def test_free_motion_tracks_command(rollout, env):
     assert out["obs"][:, 7:].std(0).min() > 0.1, "all joints should actually move"
     assert out["q_err"].max() < FREE_Q_TOL
     assert out["qd_err"].max() < FREE_QD_TOL
+
+
+def test_free_motion_residual_is_under_a_thousandth_of_the_state_change(rollout):
+    """``nominal_next_obs`` is where free motion goes: what a residual model predicts is contact."""
+    out = rollout(np.array([0.7, -0.4]), u=_sinusoid())
+    assert np.all(out["contact_cost"] == 0.0)
+    assert out["residual_ratio"].max() < 1e-3, out["residual_ratio"].max()
+    pushed = _reach(rollout, XI_HIT)
+    assert pushed["residual_ratio"][pushed["box_force"] > 1.0].min() > 1e-2
 
 
 def test_pushing_into_box_raises_tracking_error_and_contact_cost(rollout):
