@@ -7,12 +7,15 @@ Three parts:
    ignore the honeypot while learning from the spots;
 2. the belief update U: a Kalman filter on z with diagonal belief phi = (mu, P),
    K = P / (P + r), mu <- mu + K (m - mu), P <- (1 - K) P + q;
-3. prediction network f(s, a, phi) -> normalised Delta s (see "Prediction" below).
+3. prediction network f(s, a, phi) -> the normalised target (see "Prediction" below).
 
-All inputs and targets are normalised with running statistics held in
-``ModelParams.stats`` (not trained by gradient). Prediction errors ``eps`` are squared
-errors summed over state dimensions in that normalised target space; the reward uses
-the same ``prediction_error``.
+The target is what the model predicts, measures and is scored on: s' - s ("delta", the
+default) or, with ``ModelConfig.target="residual"``, s' - nominal(s, a), the part of the
+transition that the env's own controller does not explain (``Env.nominal_next_obs``; the
+arm's free motion, say, so that what is left is contact). All inputs and targets are
+normalised with running statistics held in ``ModelParams.stats`` (not trained by
+gradient). Prediction errors ``eps`` are squared errors summed over state dimensions in
+that normalised target space; the reward uses the same ``prediction_error``.
 
 Prediction: a head f(s, a, phi) (``domcur_jax.heads``): "affine", b(s, a) + C(s, a) mu,
 whose losses score every (belief, target) pair exactly with a few matrix products, or
@@ -30,7 +33,7 @@ split is leak-free.
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from typing import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -42,6 +45,9 @@ from domcur_jax.normalizer import RunningStats
 
 
 MODEL_CONTEXTS = ("pair", "gapped", "both", "causal")
+MODEL_TARGETS = ("delta", "residual")
+
+Nominal = Callable[[jax.Array, jax.Array], jax.Array]  # (obs, action) -> nominal next obs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,6 +61,8 @@ class ModelConfig:
     process_noise: float = 0.0
     learn_prior: bool = True  # learn the prior belief (mu_0, P_0); False fixes it at (0, 1)
     prediction: str = "affine"  # prediction head: one of heads.PREDICTION_HEADS
+    # What the model predicts: "delta" (s' - s) or "residual" (s' - Env.nominal_next_obs(s, a)).
+    target: str = "delta"
     learning_rate: float = 1e-3
     max_grad_norm: float = 1.0
     batch_pairs: int = 32  # pairs of same-xi episodes per model gradient step
@@ -84,11 +92,11 @@ class Belief:
 
 @struct.dataclass
 class ModelStats:
-    """Running normalisation statistics of states, actions and state changes."""
+    """Running normalisation statistics of states, actions and the model's target."""
 
     state: RunningStats
     action: RunningStats
-    delta: RunningStats
+    target: RunningStats  # s' - s, or s' - nominal(s, a) for the residual target
 
 
 @struct.dataclass
@@ -108,17 +116,27 @@ class BKF:
     process_noise: float = 0.0  # q added to P after each update (0: static latent)
     learn_prior: bool = True  # learn (mu_0, P_0); otherwise fixed at (0, 1)
     prediction: str = "affine"  # the prediction head: one of heads.PREDICTION_HEADS
+    # The target is s' - nominal(s, a) (one unbatched transition); None: s' - s.
+    nominal: Nominal | None = None
 
     def __post_init__(self) -> None:
         self.head  # noqa: B018 - an unknown prediction head fails here, not at first use
 
     @classmethod
-    def from_config(cls, obs_size: int, action_size: int, config: ModelConfig) -> "BKF":
+    def from_config(
+        cls, obs_size: int, action_size: int, config: ModelConfig, nominal: Nominal | None = None
+    ) -> "BKF":
+        """The BKF of ``config``; ``nominal`` (the env's ``nominal_next_obs``) is used, and
+        needed, only for ``config.target == "residual"``."""
+        if config.target not in MODEL_TARGETS:
+            raise ValueError(f"unknown model.target {config.target!r}; allowed: {', '.join(MODEL_TARGETS)}")
+        if config.target == "residual" and nominal is None:
+            raise ValueError("model.target 'residual' needs the environment's nominal_next_obs")
         return cls(
             obs_size, action_size, latent_size=config.latent_size, hidden=tuple(config.hidden),
             min_noise=config.min_noise, init_noise=config.init_noise,
             process_noise=config.process_noise, learn_prior=config.learn_prior,
-            prediction=config.prediction,
+            prediction=config.prediction, nominal=nominal if config.target == "residual" else None,
         )
 
     @property
@@ -143,7 +161,7 @@ class BKF:
         stats = ModelStats(
             state=RunningStats.create(self.obs_size),
             action=RunningStats.create(self.action_size),
-            delta=RunningStats.create(self.obs_size),
+            target=RunningStats.create(self.obs_size),
         )
         return ModelParams(nets=nets, stats=stats)
 
@@ -159,9 +177,16 @@ class BKF:
         stats = ModelStats(
             state=params.stats.state.merge(s, w),
             action=params.stats.action.merge(actions, w),
-            delta=params.stats.delta.merge(s_next - s, w),
+            target=params.stats.target.merge(s_next - self.base(s, actions), w),
         )
         return params.replace(stats=stats)
+
+    def base(self, s: jax.Array, a: jax.Array) -> jax.Array:
+        """What the target is measured from: s, or nominal(s, a) (any leading shape)."""
+        if self.nominal is None:
+            return s
+        flat = jax.vmap(self.nominal)(s.reshape(-1, s.shape[-1]), a.reshape(-1, a.shape[-1]))
+        return flat.reshape(s.shape)
 
     # --- the three parts --------------------------------------------------------------
     def prior(self, params: ModelParams) -> Belief:
@@ -180,9 +205,8 @@ class BKF:
         self, params: ModelParams, s: jax.Array, a: jax.Array, s_next: jax.Array
     ) -> tuple[jax.Array, jax.Array]:
         """(m_t, r_t): measurement of the latent and its noise variance (both (latent,))."""
-        x = jnp.concatenate(
-            [self._inputs(params.stats, s, a), params.stats.delta.normalize(s_next - s)], axis=-1
-        )
+        observed = params.stats.target.normalize(s_next - self.base(s, a))  # what _target scores
+        x = jnp.concatenate([self._inputs(params.stats, s, a), observed], axis=-1)
         out = self._measure_net.apply(params.nets["measure"], x)
         m, r_raw = jnp.split(out, 2, axis=-1)
         # Shift so that an untrained network (r_raw ~ 0) measures with r = init_noise.
@@ -203,7 +227,7 @@ class BKF:
         m, r = self.measure(params, s, a, s_next)
         return self.kalman_update(belief, m, r)
 
-    def predict_normalized_delta(
+    def predict_normalized_target(
         self, params: ModelParams, belief: Belief, s: jax.Array, a: jax.Array
     ) -> jax.Array:
         predict = self.head.given_input(params.nets["predict"], self._inputs(params.stats, s, a))
@@ -211,17 +235,17 @@ class BKF:
 
     def predict(self, params: ModelParams, belief: Belief, s: jax.Array, a: jax.Array) -> jax.Array:
         """f_phi(s, a): predicted next state in the environment's units."""
-        return s + params.stats.delta.denormalize(self.predict_normalized_delta(params, belief, s, a))
+        return self.base(s, a) + params.stats.target.denormalize(self.predict_normalized_target(params, belief, s, a))
 
-    def _target(self, params: ModelParams, s: jax.Array, s_next: jax.Array) -> jax.Array:
-        return params.stats.delta.normalize(s_next - s)
+    def _target(self, params: ModelParams, s: jax.Array, a: jax.Array, s_next: jax.Array) -> jax.Array:
+        return params.stats.target.normalize(s_next - self.base(s, a))
 
     def prediction_error(
         self, params: ModelParams, belief: Belief, s: jax.Array, a: jax.Array, s_next: jax.Array
     ) -> jax.Array:
-        """eps = ||normalised(s' - s) - f_phi(s, a)||^2, the quantity the reward compares."""
-        target = self._target(params, s, s_next)
-        return jnp.sum((target - self.predict_normalized_delta(params, belief, s, a)) ** 2, axis=-1)
+        """eps = ||normalised target - f_phi(s, a)||^2, the quantity the reward compares."""
+        target = self._target(params, s, a, s_next)
+        return jnp.sum((target - self.predict_normalized_target(params, belief, s, a)) ** 2, axis=-1)
 
     def observe(
         self, params: ModelParams, belief: Belief, s: jax.Array, a: jax.Array, s_next: jax.Array
@@ -231,10 +255,23 @@ class BKF:
         The pre- and post-update errors share the head's work that depends on (s, a) only.
         """
         error = self.head.error_given_input(
-            params.nets["predict"], self._inputs(params.stats, s, a), self._target(params, s, s_next)
+            params.nets["predict"], self._inputs(params.stats, s, a), self._target(params, s, a, s_next)
         )
         new_belief = self.update(params, belief, s, a, s_next)
         return error(belief.mean, jnp.log(belief.var)), error(new_belief.mean, jnp.log(new_belief.var)), new_belief
+
+    def observe_episode(
+        self, params: ModelParams, obs: jax.Array, actions: jax.Array
+    ) -> tuple[jax.Array, jax.Array, Belief]:
+        """``observe`` along one episode from the prior: (eps_pre (T,), eps_post (T,), phi_T)
+        for ``obs (T+1, obs)``, ``actions (T, act)``, as the rollout computes them."""
+
+        def step(belief: Belief, transition: tuple[jax.Array, jax.Array, jax.Array]):
+            pre, post, belief = self.observe(params, belief, *transition)
+            return belief, (pre, post)
+
+        final, (pre, post) = jax.lax.scan(step, self.prior(params), (obs[:-1], actions, obs[1:]))
+        return pre, post, final
 
     # --- training -----------------------------------------------------------------
     def filter_sequence(
@@ -257,7 +294,7 @@ class BKF:
     ) -> tuple[jax.Array, jax.Array]:
         """Eq. 6 terms over every pair of ``beliefs`` (K, latent) and targets (N, ...)."""
         error = self.head.mean_pair_error(
-            params.nets["predict"], self._inputs(params.stats, s, a), self._target(params, s, s_next),
+            params.nets["predict"], self._inputs(params.stats, s, a), self._target(params, s, a, s_next),
             beliefs.mean, jnp.log(beliefs.var), key, s.shape[0],
         )
         return error, self._belief_penalty(beliefs.mean, belief_l2)
@@ -351,7 +388,7 @@ class BKF:
         beliefs = self.filter_sequence(params, obs[:-1], actions, obs[1:])
         n = jax.random.permutation(k_target, steps)[:num_targets]
         x = self._inputs(params.stats, obs[:-1][n], actions[n])
-        target = self._target(params, obs[:-1][n], obs[1:][n])
+        target = self._target(params, obs[:-1][n], actions[n], obs[1:][n])
         predict_params = params.nets["predict"]
         if window is not None:
             # phi_{n-W+1..n} of each target (those with t >= 0): (N, W, latent), each scored.

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 
 from domcur_jax import batching, bkf, ppo, rewards
-from domcur_jax.bkf import MODEL_CONTEXTS, ModelConfig
+from domcur_jax.bkf import MODEL_CONTEXTS, MODEL_TARGETS, ModelConfig
 from domcur_jax.heads import PREDICTION_HEADS
 
 METHODS = tuple(rewards.METHODS)
@@ -53,6 +53,8 @@ class TrainConfig:
             raise ValueError(
                 f"unknown model.context {self.model.context!r}; allowed: {', '.join(MODEL_CONTEXTS)}"
             )
+        if self.model.target not in MODEL_TARGETS:
+            raise ValueError(f"unknown model.target {self.model.target!r}; allowed: {', '.join(MODEL_TARGETS)}")
         if self.model.prediction not in PREDICTION_HEADS:
             raise ValueError(
                 f"unknown model.prediction {self.model.prediction!r}; allowed: {', '.join(PREDICTION_HEADS)}"
@@ -127,7 +129,8 @@ class TrainConfig:
 
 
 def make_model(env: Any, config: TrainConfig) -> bkf.BKF:
-    return bkf.BKF.from_config(env.obs_size, env.action_size, config.model)
+    """The run's BKF; its residual target (``model.target``) is taken from the env's controller."""
+    return bkf.BKF.from_config(env.obs_size, env.action_size, config.model, nominal=env.nominal_next_obs)
 
 
 def policy_input_size(env: Any, config: TrainConfig) -> int:

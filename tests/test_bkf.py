@@ -21,6 +21,53 @@ def params():
     return MODEL.update_stats(p, obs, jax.random.normal(jax.random.PRNGKey(2), (4, 10, 2)))
 
 
+def _controller(s, a):
+    """A toy env's nominal next state: the action moves the first two coordinates."""
+    return s.at[:2].add(0.5 * a)
+
+
+def test_residual_target_is_what_the_nominal_next_state_does_not_explain():
+    model = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16), nominal=_controller)
+    obs = jax.random.normal(jax.random.PRNGKey(1), (4, 11, 3))
+    actions = jax.random.normal(jax.random.PRNGKey(2), (4, 10, 2))
+    p = model.update_stats(model.init_params(jax.random.PRNGKey(0)), obs, actions)
+    s, a, s_next = obs[:, :-1], actions, obs[:, 1:]
+    residual = np.asarray(s_next - jax.vmap(jax.vmap(_controller))(s, a)).reshape(-1, 3)
+    np.testing.assert_allclose(p.stats.target.mean, residual.mean(0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(p.stats.target.var, residual.var(0), rtol=1e-4)
+    belief = bkf.Belief(mean=jnp.arange(4.0) / 4, var=jnp.full(4, 0.5))
+    s0, a0, s1 = s[0, 3], a[0, 3], s_next[0, 3]
+    predicted = model.predict_normalized_target(p, belief, s0, a0)
+    np.testing.assert_allclose(model.predict(p, belief, s0, a0),
+                               _controller(s0, a0) + p.stats.target.denormalize(predicted), rtol=1e-6)
+    target = p.stats.target.normalize(s1 - _controller(s0, a0))
+    np.testing.assert_allclose(model.prediction_error(p, belief, s0, a0, s1), jnp.sum((target - predicted) ** 2),
+                               rtol=1e-5)
+    pre, _, _ = model.observe(p, belief, s0, a0, s1)
+    np.testing.assert_allclose(pre, jnp.sum((target - predicted) ** 2), rtol=1e-5)
+    # The same nets on the Delta-s target score another error.
+    delta = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16))
+    p_delta = delta.update_stats(delta.init_params(jax.random.PRNGKey(0)), obs, actions)
+    assert float(delta.prediction_error(p_delta, belief, s0, a0, s1)) != pytest.approx(float(pre))
+
+
+def test_residual_target_takes_the_envs_nominal_and_delta_ignores_it():
+    with pytest.raises(ValueError, match="nominal_next_obs"):
+        bkf.BKF.from_config(3, 2, bkf.ModelConfig(target="residual"))
+    with pytest.raises(ValueError, match="model.target"):
+        bkf.BKF.from_config(3, 2, bkf.ModelConfig(target="next"), nominal=_controller)
+    assert bkf.BKF.from_config(3, 2, bkf.ModelConfig(target="residual"), nominal=_controller).nominal is _controller
+    assert bkf.BKF.from_config(3, 2, bkf.ModelConfig(), nominal=_controller).nominal is None
+    # An env without a controller of its own (spots): the residual is the state change.
+    from domcur_jax.config import TrainConfig, make_model
+
+    spots = envs.make("spots")
+    residual = make_model(spots, TrainConfig(model=bkf.ModelConfig(target="residual")))
+    obs = jax.random.normal(jax.random.PRNGKey(3), (2, 11, 3))
+    actions = jax.random.normal(jax.random.PRNGKey(4), (2, 10, 2))
+    np.testing.assert_array_equal(residual.base(obs[:, :-1], actions), obs[:, :-1])
+
+
 def test_kalman_update_is_the_product_of_gaussians(params):
     belief = bkf.Belief(mean=jnp.array([0.3, -1.0, 2.0, 0.0]), var=jnp.array([1.0, 0.5, 2.0, 1e-3]))
     m = jnp.array([1.0, 1.0, -1.0, 5.0])
@@ -98,9 +145,9 @@ class _IndexSpyBKF(bkf.BKF):
         type(self).context.append(np.asarray(s[..., 0]).reshape(-1))
         return super().measure(params, s, a, s_next)
 
-    def _target(self, params, s, s_next):
+    def _target(self, params, s, a, s_next):
         type(self).targets.append(np.asarray(s[..., 0]).reshape(-1))
-        return super()._target(params, s, s_next)
+        return super()._target(params, s, a, s_next)
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -148,10 +195,10 @@ def test_causal_loss_scores_each_target_only_with_beliefs_from_its_past(params, 
     g_direct = grad(moved)[-1]
     b, c = model.head.coefficients(params.nets["predict"], model._inputs(params.stats, moved[-2], actions[-1]))
     residuals = jnp.stack([
-        params.stats.delta.normalize(moved[-1] - moved[-2]) - b - c @ beliefs.mean[t]
+        params.stats.target.normalize(moved[-1] - moved[-2]) - b - c @ beliefs.mean[t]
         for t in _past_beliefs(steps - 1, window)
     ])
-    expected = 2 * jnp.sum(residuals, axis=0) / len(errors) / params.stats.delta.std
+    expected = 2 * jnp.sum(residuals, axis=0) / len(errors) / params.stats.target.std
     np.testing.assert_allclose(g_direct, expected, rtol=1e-4, atol=1e-6)
 
 

@@ -96,7 +96,7 @@ def test_observe_errors_equal_a_direct_evaluation_before_and_after_the_update(mo
     gain = belief.var / (belief.var + r)
     expected_post_belief = bkf.Belief(mean=belief.mean + gain * (m - belief.mean), var=(1 - gain) * belief.var)
     np.testing.assert_allclose(new_belief.mean, expected_post_belief.mean, rtol=1e-6)
-    target = np.asarray(params.stats.delta.normalize(s_next - s))
+    target = np.asarray(params.stats.target.normalize(s_next - s))
     for eps, phi in ((pre, belief), (post, expected_post_belief)):
         expected = np.sum((target - _direct_prediction(model, params, phi, s, a)) ** 2)
         np.testing.assert_allclose(float(eps), expected, rtol=1e-5)
@@ -123,7 +123,7 @@ def test_the_mlp_heads_sampled_losses_are_unbiased(model_and_params):
     count = jnp.array([1, 3, 8, 0, 5, 2, 7])  # target n is paired with beliefs k < count[n]
     exact_past = sum(errors[: c, n].sum() for n, c in enumerate(np.asarray(count))) / int(count.sum())
     head, net = model.head, params.nets["predict"]
-    x, target = model._inputs(params.stats, s, a), model._target(params, s, s_next)
+    x, target = model._inputs(params.stats, s, a), model._target(params, s, a, s_next)
     log_var = jnp.log(beliefs.var)
     keys = jax.random.split(jax.random.PRNGKey(10), 4000 if model.prediction == "mlp" else 2)
     pair = jax.vmap(lambda k: head.mean_pair_error(net, x, target, beliefs.mean, log_var, k, 7))(keys)
