@@ -152,3 +152,38 @@ def test_findbox_reaching_moves_the_hand_to_its_target():
     assert d_box.min() < 0.5 * d_box[0]
     assert info["box_contact_force"][1].max() > 0  # pressed on the box ...
     assert info["box_contact_force"][0].max() == 0  # ... which the free reach never touched
+
+
+def test_sweeps_cross_the_box_range_at_box_height_whatever_the_box():
+    """Sweep paths start at the start pose's hand and run at box height across the range
+    (the first paths checked by geometry); the collected actions do not depend on xi until
+    the hand meets a box, and a box on the way is met while one far away is not."""
+    from envs.panda_findbox import PandaFindBox
+    from experiments.configs.presets import FINDBOX_SEARCH_START
+
+    env = PandaFindBox(episode_length=150, **FINDBOX_SEARCH_START)
+    paths = C.sweep_paths(env, jax.random.PRNGKey(0), 64)
+    assert paths.shape == (64, 151, 3)
+    start = C.ee_positions_host(env, np.asarray(env.q_init))
+    np.testing.assert_allclose(paths[:, 0], np.broadcast_to(start, (64, 3)), atol=1e-6)
+    low = paths[:, :, 2] <= C.SWEEP_Z[1] + 1e-6  # the sweep itself, after the approach
+    assert np.all(paths[:, -1, 2] >= C.SWEEP_Z[0] - 1e-6) and np.all(low[:, -1])
+    swept_y = np.where(low, paths[:, :, 1], np.nan)
+    assert np.nanmin(swept_y) < -0.4 and np.nanmax(swept_y) > 0.4  # sides of the box range
+    assert {-1.0, 1.0} == set(np.sign(paths[:, -1, 1]).tolist())  # both directions
+    # Three sweeps along one path: the box far away, on the way, far away again.
+    path = C.sweep_paths(env, jax.random.PRNGKey(3), 1)
+    sweeping = np.flatnonzero(path[0, :, 2] <= C.SWEEP_Z[1] + 1e-6)
+    assert sweeping.size > 30
+    on_the_way = np.clip(path[0, sweeping[2 * sweeping.size // 3], :2], [0.5, -0.4], [0.7, 0.4])
+    xi = jnp.array([[0.6, 3.0], on_the_way, [0.6, 3.0]], jnp.float32)
+    q_path = np.repeat(C.joint_paths(env, path), 3, axis=0)
+    run = C._path_runner(env, 3, "auto", C.SWEEP_OMEGA)
+    obs, actions, info = jax.device_get(run(jax.random.PRNGKey(1), xi, jnp.asarray(q_path)))
+    touched = info["box_contact_force"] > 0
+    assert not touched[0].any() and touched[1].any()
+    first = int(touched[1].argmax())
+    np.testing.assert_array_equal(actions[1, :first], actions[0, :first])  # blind to xi before contact
+    np.testing.assert_array_equal(actions[2], actions[0])
+    ee = C.ee_positions_host(env, obs[0, ::10, :7])
+    assert np.linalg.norm(ee - path[0, ::10], axis=-1).max() < 0.15  # the hand follows its path, with some lag

@@ -14,6 +14,8 @@ Collectors
 ``collect_random_reach`` findbox: reach a random point of the box's range (joint-space PD toward
                         an inverse-kinematics solution; ``reach_targets`` says which points).
 ``collect_box_reach``   findbox reference policy: knows xi and reaches into the box's top face.
+``collect_sweep``       findbox, xi-blind: the hand sweeps across the box range at box height
+                        (``sweep_paths`` says how), so that most episodes run into the box once.
 
 Layout and conventions
 ----------------------
@@ -47,7 +49,10 @@ is a = clip(kp (q* - q) - kd q_dot, +-action_limit) with kp = omega^2, kd = 2 om
 (critically damped, omega = 4 rad/s: ~1 s to settle, well inside the 5 s episode). Random-reach
 targets: (x, y) uniform over the box-centre range, z uniform over [0.05 m, box height] (the
 volume a box could occupy there, above the table); box reach: (xi_x, xi_y, box height - 0.03 m),
-3 cm into the top face, so the arm presses on the box.
+3 cm into the top face, so the arm presses on the box. Sweeps follow a moving Cartesian
+target: IK at every SWEEP_IK_EVERY-th step (each solve starts from the last), joint-space
+interpolation between them, and a = clip(kp (q*(t) - q) + kd (q_dot*(t) - q_dot)) with
+omega = SWEEP_OMEGA.
 """
 from __future__ import annotations
 
@@ -366,6 +371,94 @@ def box_reach_targets(env: Any, xi: jax.Array) -> jax.Array:
     return jnp.concatenate([jnp.asarray(xi, jnp.float32), z], axis=-1)
 
 
+SWEEP_X = (0.45, 0.7)  # m: each sweep's ends lie at x uniform in this range ...
+SWEEP_Y = 0.5  # ... and at y = -+SWEEP_Y, just beyond the box range's sides
+SWEEP_Z = (0.05, 0.15)  # m: sweep height, uniform, below the box's top face (0.2 m)
+SWEEP_SPEED = (0.2, 0.5)  # m/s along the sweep, uniform
+SWEEP_APPROACH_SPEED = 0.35  # m/s from the start pose to the sweep's first end
+SWEEP_OMEGA = 8.0  # rad/s, the path-tracking PD law
+SWEEP_IK_EVERY = 5  # steps between IK solves of the path
+
+
+def sweep_paths(env: Any, key: jax.Array, num: int) -> np.ndarray:
+    """(num, T+1, 3) Cartesian targets per step: from the start pose's tool centre point
+    straight to one end of a sweep line, then along it to the other end (and held there).
+    Each sweep has its own height, side, end points and speed (the module constants)."""
+    _require_arm(env, "sweep_paths")
+    k_x, k_z, k_side, k_speed = (np.asarray(jax.random.key_data(k)) for k in jax.random.split(key, 4))
+    rng = np.random.default_rng([int(v) for v in np.concatenate([k_x, k_z, k_side, k_speed]).ravel()])
+    x_ends = rng.uniform(*SWEEP_X, (num, 2))
+    z = rng.uniform(*SWEEP_Z, num)
+    side = rng.choice([-1.0, 1.0], num)
+    speed = rng.uniform(*SWEEP_SPEED, num)
+    start = ee_positions_host(env, np.asarray(env.q_init))
+    time = np.arange(env.episode_length + 1) * env.dt
+    paths = np.empty((num, env.episode_length + 1, 3))
+    for i in range(num):
+        first = np.array([x_ends[i, 0], -side[i] * SWEEP_Y, z[i]])
+        last = np.array([x_ends[i, 1], side[i] * SWEEP_Y, z[i]])
+        knots = np.stack([start, first, last])
+        arrival = np.cumsum([0.0, np.linalg.norm(first - start) / SWEEP_APPROACH_SPEED,
+                             np.linalg.norm(last - first) / speed[i]])
+        paths[i] = np.stack([np.interp(time, arrival, knots[:, d]) for d in range(3)], axis=-1)
+    return paths.astype(np.float32)
+
+
+def joint_paths(env: Any, paths: np.ndarray) -> np.ndarray:
+    """(N, T+1, 7) joint targets tracing Cartesian ``paths (N, T+1, 3)`` (IK every
+    SWEEP_IK_EVERY steps, each from the previous solution; linear in between)."""
+    steps = paths.shape[1]
+    knots = np.unique(np.append(np.arange(0, steps, SWEEP_IK_EVERY), steps - 1))
+    out = np.empty(paths.shape[:2] + (7,), np.float32)
+    for i, path in enumerate(paths):
+        q, solved = np.asarray(env.q_init, np.float64), []
+        for k in knots:
+            q = solve_ik(env, path[k][None], q0=q, iterations=15)[0]
+            solved.append(q)
+        solved = np.asarray(solved)
+        out[i] = np.stack([np.interp(np.arange(steps), knots, solved[:, j]) for j in range(7)], axis=-1)
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _path_runner(env: Any, batch_size: int, env_batching: str, omega: float):
+    kp, kd = omega**2, 2.0 * omega
+
+    def act(q_path, obs, t, k):
+        q, qd = obs[:7], obs[7:14]
+        q_target = q_path[t]
+        qd_target = (q_path[t + 1] - q_target) / env.dt
+        return kp * (q_target - q) + kd * (qd_target - qd)
+
+    return make_controller_collect(env, act, batch_size, env_batching)
+
+
+def collect_sweep(env: Any, num_episodes: int, key: jax.Array, xi: jax.Array | None = None,
+                  batch_size: int | None = None, env_batching: str = "auto", return_info: bool = False):
+    """Sweeps (``sweep_paths``) with boxes at ``xi (N, 2)`` (default: drawn from p(xi)); the
+    actions never depend on xi."""
+    _require_arm(env, "the sweep collector")
+    k_xi, k_path, k_run = jax.random.split(key, 3)
+    if xi is None:
+        xi = jax.vmap(env.sample_domain)(jax.random.split(k_xi, num_episodes))
+    xi = jnp.asarray(xi, jnp.float32)
+    mode = batching.resolve(env_batching, env)
+    batch_size = _default_batch(env, num_episodes, batch_size, mode)
+    run = _path_runner(env, batch_size, env_batching, SWEEP_OMEGA)
+    q_paths = jnp.asarray(joint_paths(env, sweep_paths(env, k_path, num_episodes)))
+    pad = math.ceil(num_episodes / batch_size) * batch_size - num_episodes
+    padded = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x  # noqa: E731
+    q_paths, xi_p = padded(q_paths), padded(xi)
+
+    def run_chunk(k, i):
+        sl = slice(i * batch_size, (i + 1) * batch_size)
+        obs, actions, info = run(k, xi_p[sl], q_paths[sl])
+        return obs, actions, xi_p[sl], info
+
+    obs, actions, xi_out, info = _chunked(run_chunk, num_episodes, batch_size, k_run)
+    return _to_dataset(obs, actions, xi_out, info, return_info)
+
+
 @functools.lru_cache(maxsize=8)
 def _reach_runner(env: Any, batch_size: int, env_batching: str, omega: float):
     kp, kd = omega**2, 2.0 * omega
@@ -424,5 +517,5 @@ __all__ = [
     "SPOTS_SIGMAS", "IndependentTransitions", "transition_arrays", "truncate", "rollout_view",
     "make_controller_collect", "collect_policy", "collect_random", "uniform_transition",
     "collect_uniform", "ee_positions_host", "solve_ik", "reach_targets", "box_reach_targets", "collect_reach",
-    "collect_random_reach", "collect_box_reach",
+    "collect_random_reach", "collect_box_reach", "sweep_paths", "joint_paths", "collect_sweep",
 ]
