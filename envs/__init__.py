@@ -29,13 +29,17 @@ def names() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def make(name: str, **overrides: Any) -> Env:
-    """Build the environment ``name``; unknown names or options raise ValueError."""
+def env_class(name: str) -> type[Env]:
+    """The class of environment ``name`` (its module imported); unknown names raise ValueError."""
     if name not in _REGISTRY:
         raise ValueError(f"unknown environment {name!r}; allowed: {', '.join(names())}")
     module, class_name = _REGISTRY[name]
-    env_class = getattr(importlib.import_module(module), class_name)
-    return env_class.from_overrides(**overrides)
+    return getattr(importlib.import_module(module), class_name)
 
 
-__all__ = ["Env", "EnvState", "make", "names", "register"]
+def make(name: str, **overrides: Any) -> Env:
+    """Build the environment ``name``; unknown names or options raise ValueError."""
+    return env_class(name).from_overrides(**overrides)
+
+
+__all__ = ["Env", "EnvState", "env_class", "make", "names", "register"]

@@ -131,6 +131,7 @@ class SceneEnv(Env):
 
     name = "scene"
     action_limit = 1.0
+    uses_mjx = True
 
     @classmethod
     def from_overrides(cls, **overrides: Any) -> "SceneEnv":

@@ -7,10 +7,12 @@ import argparse
 import contextlib
 import importlib
 import io
+import json
 import os
 import signal
 import sys
 import threading
+from pathlib import Path
 from typing import Any, Callable, NoReturn
 
 USAGE_ERROR = 2
@@ -103,6 +105,38 @@ class StopRequest:
         return outcome.get("value")
 
 
+def named_env(args: argparse.Namespace) -> str | None:
+    """The environment a command's arguments name: ``--env``, or the env of the run directory
+    it continues (``--resume``) or replays (``run_dir``); None when that cannot be read (the
+    planner then reports the bad input)."""
+    if getattr(args, "env", None):
+        return args.env
+    for attr in ("resume", "run_dir"):
+        path = getattr(args, attr, None)
+        if not path:
+            continue
+        configs = [Path(path) / "config.json", *sorted(Path(path).glob("seed*/config.json"))]
+        for config in configs:
+            try:
+                return json.loads(config.read_text())["env"]
+            except (OSError, ValueError, KeyError, TypeError):
+                continue
+    return None
+
+
+def prepare_backend(env_name: str | None) -> None:
+    """Before JAX starts: the XLA:CPU flags MJX physics needs (``domcur_jax.xla_cpu``)."""
+    import envs
+    from domcur_jax import xla_cpu
+
+    try:
+        mjx = env_name is not None and envs.env_class(env_name).uses_mjx
+    except (ValueError, ImportError):  # an unknown env: the planner says so
+        return
+    if mjx:
+        xla_cpu.use_mjx_flags()
+
+
 def run_main(
     parser: argparse.ArgumentParser,
     plan_from_args: Callable[[argparse.Namespace], Any],
@@ -116,6 +150,7 @@ def run_main(
     ``interruptible``: ``execute(plan, stop=StopRequest)`` runs under ``StopRequest.run``;
     when it raises ``Stopped`` its message goes to stderr and the exit code is 130."""
     args = parser.parse_args(argv)
+    prepare_backend(named_env(args))
     try:
         plan = plan_from_args(args)
     except UsageError as error:

@@ -1,0 +1,32 @@
+"""XLA:CPU compiler flags for MuJoCo-MJX physics, set before JAX starts its backend.
+
+With XLA:CPU's fusion emitters on (the default), an MJX step inside a loop (every rollout
+is a ``lax.scan`` of steps) can run some 100x slower than with them off, depending on the
+data: a findbox arm holding still or tracking a smooth path, not one driven by random
+actions. Pure-JAX work (spots' whole train_step) runs about 2x faster with them on, so
+the flag is set only for MJX environments; GPU backends ignore it
+(benchmarks/RESULTS.md#mjx-on-the-cpu-fusion-emitters).
+"""
+from __future__ import annotations
+
+import os
+import warnings
+
+from jax._src import xla_bridge
+
+MJX_FLAGS = ("--xla_cpu_use_fusion_emitters=false",)
+
+
+def use_mjx_flags() -> bool:
+    """Add ``MJX_FLAGS`` to ``XLA_FLAGS`` (flags already named there are left as they are).
+    Returns False, with a warning, if JAX's backend already started: then they cannot apply."""
+    present = os.environ.get("XLA_FLAGS", "").split()
+    missing = [f for f in MJX_FLAGS if f.split("=")[0] not in {p.split("=")[0] for p in present}]
+    if not missing:
+        return True
+    if xla_bridge.backends_are_initialized():
+        warnings.warn(f"JAX's backend already started, so {' '.join(missing)} cannot apply: MJX physics "
+                      "may run far slower on the CPU", stacklevel=2)
+        return False
+    os.environ["XLA_FLAGS"] = " ".join(present + missing)
+    return True
