@@ -44,9 +44,9 @@ def findbox_summary(env: Any, rollout: Any) -> dict[str, Any]:
     """Box contact statistics.
 
     ``box_touched_fraction``: fraction of episodes with a robot–box contact force > 0 at
-    some step; ``mean_steps_to_first_contact``: mean over those episodes of the 1-based
-    step of the first such contact (null if none touched); ``table_contact_step_fraction``:
-    fraction of steps with robot–table contact.
+    some step; ``mean_steps_to_first_contact`` and ``median_steps_to_first_contact``: mean
+    and median over those episodes of the 1-based step of the first such contact (null if
+    none touched); ``table_contact_step_fraction``: fraction of steps with robot–table contact.
     """
     box_force = np.asarray(rollout.info["box_contact_force"])  # (T, B)
     first = first_true_step(box_force > 0)
@@ -55,6 +55,7 @@ def findbox_summary(env: Any, rollout: Any) -> dict[str, Any]:
     return {
         "box_touched_fraction": float(touched.mean()),
         "mean_steps_to_first_contact": float(first[touched].mean()) if touched.any() else None,
+        "median_steps_to_first_contact": float(np.median(first[touched])) if touched.any() else None,
         "box_contact_step_fraction": float((box_force > 0).mean()),
         "table_contact_step_fraction": float((table_force > 1e-6).mean()),
         "episodes": int(box_force.shape[1]),

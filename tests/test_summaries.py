@@ -17,16 +17,19 @@ def test_findbox_summary_counts_box_contacts_not_table_contacts():
     box = np.zeros((T, B), np.float32)
     box[2, 0] = 3.0  # episode 0 touches at step 3
     box[0, 1] = 1.0  # episode 1 at step 1
+    box[4, 3] = 2.0  # episode 3 at step 5
     table = np.zeros((T, B), np.float32)
     table[:, 2] = 5.0  # episode 2 only rubs the table
     rollout = SimpleNamespace(info={"box_contact_force": box, "contact_cost": box + table})
     s = summaries.findbox_summary(None, rollout)
-    assert s["box_touched_fraction"] == 0.5
-    assert s["mean_steps_to_first_contact"] == 2.0
-    assert s["box_contact_step_fraction"] == 2 / (T * B)
+    assert s["box_touched_fraction"] == 0.75
+    assert s["mean_steps_to_first_contact"] == 3.0  # (3 + 1 + 5) / 3
+    assert s["median_steps_to_first_contact"] == 3.0
+    assert s["box_contact_step_fraction"] == 3 / (T * B)
     assert s["table_contact_step_fraction"] == T / (T * B)
     none = SimpleNamespace(info={"box_contact_force": 0 * box, "contact_cost": table})
     assert summaries.findbox_summary(None, none)["mean_steps_to_first_contact"] is None
+    assert summaries.findbox_summary(None, none)["median_steps_to_first_contact"] is None
 
 
 def test_fetchslide_summary_uses_the_xy_displacement_threshold():
