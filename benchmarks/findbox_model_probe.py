@@ -1,203 +1,260 @@
-"""Can the BKF express the hidden box? Its reward on scripted findbox data, by transition class.
+"""Does the BKF pay for finding the box, and not for wandering? Its reward on xi-blind data.
 
-    python benchmarks/findbox_model_probe.py [--prediction affine|mlp] [--context pair]
-        [--pairs 32] [--steps 100] [--updates 1500] [--seed 0] [--json OUT.json]
+    python -m benchmarks.findbox_model_probe [--size cpu|gpu] [--context pair|causal]
+        [--causal-window W] [--prediction mlp|affine] [--target delta|residual]
+        [--pairs N] [--steps T] [--updates U] [--seed S] [--json OUT.json]
 
-Collects episode pairs of one xi each with four scripted collectors (random Gaussian
-actions, random reach, reach into the table, reach into the box), trains the BKF on two thirds of the pairs with
-the findbox preset's model settings (the head and the loss context can be changed), and
-scores the held-out third with ``BKF.observe`` as Algorithm 1 does: per step eps_pre and
-r_cur = eps_pre - eps_post, averaged over three transition classes (robot-box contact,
-robot-table contact without box contact, free motion), with the mean contact force
-(contact_cost, N) of each class. ``xi_readout_r2`` is the R^2 of a
-linear regression from the final belief (mu, log P) of box-reach episodes to xi, fitted
-on half of them and scored on the other half. A model quality probe, not a speed figure.
+Collects episode pairs of one xi each with four collectors whose actions never depend on
+xi (random Gaussian actions, random reach, reach into the table, sweeps across the box
+range at box height), trains the BKF with the findbox preset's model settings (or the
+ones given) on two thirds of the pairs of every collector through the library's own
+model update, and scores the held-out third with ``BKF.observe_episode``, as Algorithm 1
+does. Each held-out step is one of: the *first* box contact of its episode, a later box
+contact, a table contact without box contact, or free motion. The result gives, per
+collector and class, the step count and the per-step means of r_cur = eps_pre - eps_post
+and eps_pre, and the mean r_cur summed over an episode.
+
+Two figures decide whether a policy paid with this model is paid for finding the box
+(``verdict``): r_cur at a first box contact should be a good share of its eps_pre, and
+the r_cur that free motion earns over a training episode (random collector, per free step
+x the findbox episode length) should be small against what one first contact earns
+(the smallest of random reach and sweep). A model-quality probe, not a speed figure.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime
-import json
-import subprocess
 import time
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
-import envs
-from domcur_jax import bkf, compilation_cache
+from benchmarks import common
+from domcur_jax import bkf, compilation_cache, xla_cpu
+from domcur_jax.buffer import EpisodeBuffer
 from domcur_jax.evaluation import collectors
-from experiments.configs import presets
+from domcur_jax.train import make_model, make_model_optimizer, make_model_update
 
-TABLE_FORCE_TOL = 1e-6  # N; table contact = contact force beyond the box's
+COLLECTORS = ("random", "random_reach", "table_reach", "sweep")
+CLASSES = ("first_contact", "later_contact", "table_contact", "free")
+TABLE_FORCE_TOL = 1e-6  # N: a table contact is contact force beyond the box's
 TABLE_DEPTH = 0.02  # m below the table top: where the table-reach collector aims
+UPDATES_PER_CALL = 50  # model gradient steps per compiled update call
+FIRST_CONTACT_SHARE = 0.2  # the first contact's r_cur should be at least this share of its eps_pre
+FREE_AGAINST_CONTACT = 0.25  # an episode of free motion should earn under this share of one contact
+MIN_FIRST_CONTACTS = 4  # collectors with fewer held-out first contacts are not judged
+
+
+class Size(NamedTuple):
+    pairs: int  # episode pairs per collector
+    updates: int  # model gradient steps
+
+
+SIZES = {"cpu": Size(pairs=24, updates=1500), "gpu": Size(pairs=256, updates=6000)}
 
 
 def collect_pairs(env, num_pairs: int, key: jax.Array, sigma: float) -> dict[str, dict[str, np.ndarray]]:
-    """Per collector: obs (P, 2, T+1, o), actions (P, 2, T, a), xi (P, 2), box and table force (P, 2, T)."""
-    k_xi, k_random, k_reach, k_box, k_targets = jax.random.split(key, 5)
+    """Per collector: obs (P, 2, T+1, o), actions (P, 2, T, a), box and table force (P, 2, T)."""
+    k_xi, *keys = jax.random.split(key, 6)
     xi = jax.vmap(env.sample_domain)(jax.random.split(k_xi, num_pairs))
-    both = jnp.concatenate([xi, xi])  # episode i and i + P share xi, as in train_step
+    both = jnp.concatenate([xi, xi])  # episodes i and i + P share xi, as in train_step
+    n = 2 * num_pairs
 
-    random_act = lambda _, obs, t, k: sigma * jax.random.normal(k, (env.action_size,))  # noqa: E731
-    run_random = collectors.make_controller_collect(env, random_act, 2 * num_pairs)
-    obs, actions, info = run_random(k_random, both, jnp.zeros(2 * num_pairs))
-    data = {"random": (obs, actions, both, info)}
-    k_targets, k_table, k_table_run = jax.random.split(k_targets, 3)
-    reach_targets = collectors.reach_targets(env, k_targets, 2 * num_pairs)
-    # Table reach: random reach targets TABLE_DEPTH under the table top, so the hand presses on it.
-    table_targets = collectors.reach_targets(env, k_table, 2 * num_pairs).at[:, 2].set(-TABLE_DEPTH)
-    for name, targets, k in (("random_reach", reach_targets, k_reach),
-                             ("table_reach", table_targets, k_table_run),
-                             ("box_reach", collectors.box_reach_targets(env, both), k_box)):
+    def random_actions(k):
+        act = lambda _, obs, t, k_step: sigma * jax.random.normal(k_step, (env.action_size,))  # noqa: E731
+        obs, actions, info = collectors.make_controller_collect(env, act, n)(k, both, jnp.zeros(n))
+        return obs, actions, info
+
+    def reach(targets, k):
         ds, info = collectors.collect_reach(env, targets, both, k, return_info=True)
-        data[name] = (ds.obs, ds.actions, ds.xi, info)
+        return ds.obs, ds.actions, info
+
+    def sweep(k):
+        ds, info = collectors.collect_sweep(env, n, k, xi=both, return_info=True)
+        return ds.obs, ds.actions, info
+
+    k_reach, k_table = jax.random.split(keys[4])
+    table_targets = collectors.reach_targets(env, k_table, n).at[:, 2].set(-TABLE_DEPTH)
+    runs = {
+        "random": lambda: random_actions(keys[0]),
+        "random_reach": lambda: reach(collectors.reach_targets(env, k_reach, n), keys[1]),
+        "table_reach": lambda: reach(table_targets, keys[2]),
+        "sweep": lambda: sweep(keys[3]),
+    }
 
     def as_pairs(x) -> np.ndarray:  # (2P, ...) -> (P, 2, ...)
         x = np.asarray(x)
         return np.swapaxes(x.reshape((2, num_pairs) + x.shape[1:]), 0, 1)
 
     out = {}
-    for name, (obs, actions, xi_, info) in data.items():
+    for name in COLLECTORS:
+        obs, actions, info = runs[name]()
         box = np.asarray(info["box_contact_force"])
-        out[name] = {"obs": as_pairs(obs), "actions": as_pairs(actions), "xi": as_pairs(xi_),
-                     "box_force": as_pairs(box), "table_force": as_pairs(np.asarray(info["contact_cost"]) - box)}
+        out[name] = {"obs": as_pairs(obs), "actions": as_pairs(actions), "box_force": as_pairs(box),
+                     "table_force": as_pairs(np.asarray(info["contact_cost"]) - box)}
     return out
 
 
-def train_model(model: bkf.BKF, config: bkf.ModelConfig, obs: np.ndarray, actions: np.ndarray,
-                updates: int, key: jax.Array) -> bkf.ModelParams:
-    """``updates`` Adam steps of ``bkf.batch_loss`` on batches of ``config.batch_pairs`` pairs."""
+def train_model(env, config, obs: np.ndarray, actions: np.ndarray, updates: int, key: jax.Array):
+    """``updates`` Eq. 6 gradient steps of the library's model update on pairs ``obs (P, 2, T+1, o)``."""
+    per_call = dataclasses.replace(config, num_envs=2 * config.model.batch_pairs, model_epochs=UPDATES_PER_CALL,
+                                   model_warmup_epochs=None, model_warmup=0)
+    model = make_model(env, per_call)
+    optimizer = make_model_optimizer(per_call)
+    update = jax.jit(make_model_update(model, per_call, optimizer))
     k_init, k_train = jax.random.split(key)
     params = model.init_params(k_init)
-    flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
-    params = model.update_stats(params, jnp.asarray(flat(obs)), jnp.asarray(flat(actions)))
-    optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.learning_rate))
-    obs, actions = jnp.asarray(obs), jnp.asarray(actions)
-    weights = jnp.ones(config.batch_pairs)
-
-    def loss(nets, k):
-        k_batch, k_loss = jax.random.split(k)
-        idx = jax.random.randint(k_batch, (config.batch_pairs,), 0, obs.shape[0])
-        return bkf.batch_loss(model, config, params.replace(nets=nets), obs[idx], actions[idx], weights, k_loss)
-
-    @jax.jit
-    def run(nets):
-        def step(carry, k):
-            nets, opt = carry
-            (_, pred), grads = jax.value_and_grad(loss, has_aux=True)(nets, k)
-            upd, opt = optimizer.update(grads, opt, nets)
-            return (optax.apply_updates(nets, upd), opt), pred
-
-        (nets, _), preds = jax.lax.scan(step, (nets, optimizer.init(nets)), jax.random.split(k_train, updates))
-        return nets, preds
-
-    nets, preds = run(params.nets)
-    print(f"model loss: first 50 updates {float(jnp.mean(preds[:50])):.3f}, last 50 {float(jnp.mean(preds[-50:])):.3f}")
-    return params.replace(nets=nets)
+    params = model.update_stats(params, jnp.asarray(obs.reshape((-1,) + obs.shape[2:])),
+                                jnp.asarray(actions.reshape((-1,) + actions.shape[2:])))
+    buffer = EpisodeBuffer.create(obs.shape[0], obs.shape[2] - 1, obs.shape[-1], actions.shape[-1])
+    buffer = buffer.push(jnp.asarray(obs), jnp.asarray(actions), jnp.ones(obs.shape[0], bool))
+    nets, opt_state, losses = params.nets, optimizer.init(params.nets), []
+    for call in range(max(1, round(updates / UPDATES_PER_CALL))):
+        nets, opt_state, loss = update(nets, opt_state, params.stats, buffer, jnp.int32(0),
+                                       jax.random.fold_in(k_train, call))
+        losses.append(float(loss))
+    print(f"model loss (mean of {UPDATES_PER_CALL} updates): first {losses[0]:.4f}, last {losses[-1]:.4f}")
+    return model, params.replace(nets=nets), losses
 
 
-def filter_episodes(model: bkf.BKF, params: bkf.ModelParams, obs: np.ndarray, actions: np.ndarray):
-    """eps_pre, eps_post (E, T) and the final belief of each episode, as Algorithm 1 computes them."""
-
-    def episode(o, a):
-        def step(belief, x):
-            pre, post, belief = model.observe(params, belief, *x)
-            return belief, (pre, post)
-
-        final, (pre, post) = jax.lax.scan(step, model.prior(params), (o[:-1], a, o[1:]))
-        return pre, post, final
-
-    return jax.jit(jax.vmap(episode))(jnp.asarray(obs), jnp.asarray(actions))
+def step_classes(box_force: np.ndarray, table_force: np.ndarray) -> dict[str, np.ndarray]:
+    """(E, T) masks of each step's class: an episode's first box contact, its later box
+    contacts, table contacts without the box, free motion."""
+    box = box_force > 0
+    first = np.zeros_like(box)
+    touched = box.any(axis=1)
+    first[np.flatnonzero(touched), box.argmax(axis=1)[touched]] = True
+    table = (table_force > TABLE_FORCE_TOL) & ~box
+    return {"first_contact": first, "later_contact": box & ~first, "table_contact": table,
+            "free": ~box & ~table}
 
 
-def readout_r2(features: np.ndarray, xi: np.ndarray) -> float:
-    """R^2 on the second half of a least-squares linear readout fitted on the first half."""
-    half = features.shape[0] // 2
-    design = np.concatenate([features, np.ones((features.shape[0], 1))], axis=1)
-    coef, *_ = np.linalg.lstsq(design[:half], xi[:half], rcond=None)
-    residual = xi[half:] - design[half:] @ coef
-    return float(1.0 - np.sum(residual**2) / np.sum((xi[half:] - xi[half:].mean(axis=0)) ** 2))
+def score(model, params, d: dict[str, np.ndarray], held: int) -> dict:
+    """The held-out pairs' figures of one collector (see the module docstring)."""
+    flat = lambda x: x[:held].reshape((-1,) + x.shape[2:])  # noqa: E731
+    pre, post, _ = jax.jit(jax.vmap(lambda o, a: model.observe_episode(params, o, a)))(
+        jnp.asarray(flat(d["obs"])), jnp.asarray(flat(d["actions"])))
+    pre, r_cur = np.asarray(pre), np.asarray(pre - post)
+    classes = step_classes(flat(d["box_force"]), flat(d["table_force"]))
+    result = {"episodes": int(pre.shape[0]), "episodes_with_box_contact": int(classes["first_contact"].sum())}
+    for name, mask in classes.items():
+        steps = int(mask.sum())
+        result[name] = {"steps": steps,
+                        "r_cur": float(r_cur[mask].mean()) if steps else None,
+                        "eps_pre": float(pre[mask].mean()) if steps else None}
+    result["episode_r_cur_sum"] = float(r_cur.sum(axis=1).mean())
+    return result
 
 
-def code_version() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+def verdict(by_collector: dict, episode_length: int) -> dict:
+    """The two figures that say whether the box pays (module docstring), and whether they pass."""
+    shares = {name: r["first_contact"]["r_cur"] / r["first_contact"]["eps_pre"]
+              for name, r in by_collector.items() if r["first_contact"]["steps"] >= MIN_FIRST_CONTACTS}
+    contact = [by_collector[n]["first_contact"]["r_cur"] for n in ("random_reach", "sweep")
+               if by_collector[n]["first_contact"]["steps"]]
+    free_episode = by_collector["random"]["free"]["r_cur"] * episode_length
+    smallest = min(contact) if contact else None
+    return {
+        "first_contact_share": shares,
+        "free_r_cur_per_training_episode": free_episode,
+        "smallest_first_contact_r_cur": smallest,
+        "first_contact_share_passes": bool(shares) and min(shares.values()) >= FIRST_CONTACT_SHARE,
+        "free_against_contact_passes": smallest is not None and free_episode < FREE_AGAINST_CONTACT * smallest,
+    }
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.findbox_model_probe",
+                                description=__doc__.split("\n\n")[0])
+    p.add_argument("--size", choices=sorted(SIZES), default="cpu",
+                   help="cpu: minutes on 2 cores (default); gpu: one device call")
+    p.add_argument("--context", choices=bkf.MODEL_CONTEXTS, help="Eq. 6 context (default: the preset's)")
+    p.add_argument("--causal-window", type=int, help="with --context causal (default: the preset's)")
+    p.add_argument("--prediction", choices=("affine", "mlp"), help="prediction head (default: the preset's)")
+    p.add_argument("--target", choices=bkf.MODEL_TARGETS, help="model target (default: the preset's)")
+    p.add_argument("--pairs", type=int, help="episode pairs per collector (default: the size's)")
+    p.add_argument("--steps", type=int, help="steps per episode (default: the env's, 250)")
+    p.add_argument("--updates", type=int, help="model gradient steps (default: the size's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--grid", action="store_true",
+                   help="compare every context (pair, causal window 1) x target x head (or --prediction's) "
+                        "on the same data; the JSON is then a list")
+    p.add_argument("--json", help="write the result here")
+    return p
+
+
+def grid_models(args) -> list[dict]:
+    """The ModelConfig changes --grid compares: (pair, causal window 1) x targets x heads."""
+    heads = [args.prediction] if args.prediction else ["mlp", "affine"]
+    contexts = [{"context": "pair", "causal_window": None}, {"context": "causal", "causal_window": 1}]
+    return [{**c, "target": t, "prediction": h} for h in heads for c in contexts for t in bkf.MODEL_TARGETS]
 
 
 def main(argv: list[str] | None = None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--prediction", default=None, help="prediction head (default: the preset's)")
-    p.add_argument("--context", default=None, help="Eq. 6 context (default: the preset's)")
-    p.add_argument("--causal-window", type=int, default=None, help="with --context causal")
-    p.add_argument("--pairs", type=int, default=32, help="episode pairs per collector (default 32)")
-    p.add_argument("--steps", type=int, default=100,
-                   help="steps per episode (default 100: a reach settles within 50, contact-rich MJX steps are slow)")
-    p.add_argument("--updates", type=int, default=1500, help="model gradient steps (default 1500)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", help="write the result here")
-    args = p.parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    size = SIZES[args.size]
+    pairs, updates = args.pairs or size.pairs, args.updates or size.updates
+    if pairs < 3 or updates < 1 or (args.steps is not None and args.steps < 1):
+        parser.error("need --pairs >= 3, --updates >= 1 and --steps >= 1")
+    xla_cpu.use_mjx_flags()
     compilation_cache.enable()
-    t0 = time.time()
-    preset = presets.get("findbox", "cpu")
-    changes = {k: v for k, v in (("prediction", args.prediction), ("context", args.context),
-                                 ("causal_window", args.causal_window)) if v is not None}
-    config = dataclasses.replace(preset.train.model, **changes)
-    env = envs.make("findbox", **{**preset.env_overrides, "episode_length": args.steps})
-    model = bkf.BKF.from_config(env.obs_size, env.action_size, config)
-    k_data, k_model = jax.random.split(jax.random.PRNGKey(args.seed))
-    data = collect_pairs(env, args.pairs, k_data, preset.train.random_action_std)
-    print(f"collected {len(data) * 2 * args.pairs} episodes in {time.time() - t0:.0f} s")
-    held = args.pairs // 3
-    train = {k: np.concatenate([d[k][held:] for d in data.values()]) for k in ("obs", "actions")}
-    params = train_model(model, config, train["obs"], train["actions"], args.updates, k_model)
+    import envs
+    from experiments.configs import presets
 
-    totals = {c: {"r_cur": 0.0, "eps_pre": 0.0, "force": 0.0, "steps": 0}
-              for c in ("box_contact", "table_contact", "free")}
-    r2 = None
-    for name, d in data.items():
-        flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
-        box, table = flat(d["box_force"][:held]) > 0, flat(d["table_force"][:held]) > TABLE_FORCE_TOL
-        pre, post, _ = filter_episodes(model, params, flat(d["obs"][:held]), flat(d["actions"][:held]))
-        pre, r_cur = np.asarray(pre), np.asarray(pre - post)
-        force = flat(d["box_force"][:held]) + flat(d["table_force"][:held])
-        for cls, mask in (("box_contact", box), ("table_contact", table & ~box), ("free", ~box & ~table)):
-            totals[cls]["r_cur"] += float(r_cur[mask].sum())
-            totals[cls]["eps_pre"] += float(pre[mask].sum())
-            totals[cls]["force"] += float(force[mask].sum())
-            totals[cls]["steps"] += int(mask.sum())
-        if name == "box_reach":  # every box-reach episode, held out or not, for the readout
-            _, _, final = filter_episodes(model, params, flat(d["obs"]), flat(d["actions"]))
-            features = np.concatenate([np.asarray(final.mean), np.log(np.asarray(final.var))], axis=1)
-            r2 = readout_r2(features, flat(d["xi"]))
-    per_step = lambda key: {c: t[key] / max(t["steps"], 1) for c, t in totals.items()}  # noqa: E731
-    result = {
-        "model": dataclasses.asdict(config),
-        "updates": args.updates, "pairs_per_collector": args.pairs, "steps_per_episode": args.steps, "held_out_pairs": held, "seed": args.seed,
-        "r_cur_per_step": per_step("r_cur"),
-        "eps_pre_per_step": per_step("eps_pre"),
-        "contact_force_per_step_n": per_step("force"),
-        "steps": {c: t["steps"] for c, t in totals.items()},
-        "xi_readout_r2": r2,
-        "seconds": round(time.time() - t0, 1),
-        "date": datetime.date.today().isoformat(), "code": code_version(),
-        "device": jax.devices()[0].device_kind, "jax": jax.__version__,
-    }
-    r = result["r_cur_per_step"]
-    print(json.dumps({k: result[k] for k in ("r_cur_per_step", "eps_pre_per_step", "contact_force_per_step_n",
-                                             "steps", "xi_readout_r2")}))
-    print(f"box-contact r_cur / table {r['box_contact'] / max(abs(r['table_contact']), 1e-12):.1f}x, "
-          f"/ free {r['box_contact'] / max(abs(r['free']), 1e-12):.1f}x")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=2)
-    return result
+    started = time.time()
+    preset = presets.get("findbox", args.size)
+    changes = {k: v for k, v in (("context", args.context), ("causal_window", args.causal_window),
+                                 ("prediction", args.prediction), ("target", args.target)) if v is not None}
+    if args.context == "pair":
+        changes.setdefault("causal_window", None)
+    training_length = envs.make("findbox").episode_length
+    env = envs.make("findbox", **{**preset.env_overrides, "episode_length": args.steps or training_length})
+    k_data, k_model = jax.random.split(jax.random.PRNGKey(args.seed))
+    data = collect_pairs(env, pairs, k_data, preset.train.random_action_std)
+    collected = time.time() - started
+    print(f"collected {len(data) * 2 * pairs} episodes of {env.episode_length} steps in {collected:.0f} s")
+    held = pairs // 3
+    train = {k: np.concatenate([d[k][held:] for d in data.values()]) for k in ("obs", "actions")}
+    results = []
+    for model_changes in grid_models(args) if args.grid else [changes]:
+        trained = time.time()
+        config = dataclasses.replace(preset.train, model=dataclasses.replace(preset.train.model, **model_changes))
+        model, params, losses = train_model(env, config, train["obs"], train["actions"], updates, k_model)
+        by_collector = {name: score(model, params, d, held) for name, d in data.items()}
+        result = {
+            "model": dataclasses.asdict(config.model), "episode_length": env.episode_length,
+            "training_episode_length": training_length, "pairs_per_collector": pairs, "held_out_pairs": held,
+            "updates": updates, "seed": args.seed, "size": args.size,
+            "model_loss_first_last": [losses[0], losses[-1]],
+            "by_collector": by_collector, "verdict": verdict(by_collector, training_length),
+            "collect_seconds": round(collected, 1), "train_seconds": round(time.time() - trained, 1),
+            **common.metadata(), "device": common.card(),
+        }
+        print_table(result)
+        results.append(result)
+        if args.json:  # after every model, so a stopped grid keeps what it measured
+            common.write_json(args.json, results if args.grid else result)
+    return results if args.grid else results[0]
+
+
+def print_table(result: dict) -> None:
+    m = result["model"]
+    print(f"model: context {m['context']} (window {m['causal_window']}), head {m['prediction']}, "
+          f"target {m['target']}; r_cur / eps_pre per step, held-out episodes")
+    print(f"{'collector':<13}" + "".join(f"{c:>24}" for c in CLASSES) + f"{'r_cur/episode':>15}")
+    for name, r in result["by_collector"].items():
+        cells = [f"{r[c]['r_cur']:.4g} / {r[c]['eps_pre']:.3g} ({r[c]['steps']})" if r[c]["steps"] else "-"
+                 for c in CLASSES]
+        print(f"{name:<13}" + "".join(f"{c:>24}" for c in cells) + f"{r['episode_r_cur_sum']:>15.4g}")
+    v = result["verdict"]
+    shares = ", ".join(f"{k} {s:.0%}" for k, s in v["first_contact_share"].items())
+    print(f"first contact r_cur / eps_pre: {shares} (>= {FIRST_CONTACT_SHARE:.0%}: "
+          f"{v['first_contact_share_passes']}); free motion per training episode "
+          f"{v['free_r_cur_per_training_episode']:.4g} vs smallest first contact "
+          f"{v['smallest_first_contact_r_cur']} (< {FREE_AGAINST_CONTACT}x: {v['free_against_contact_passes']})")
 
 
 if __name__ == "__main__":

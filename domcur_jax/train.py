@@ -53,7 +53,7 @@ from domcur_jax.sharding import Layout, num_envs_error
 
 __all__ = [
     "METHODS", "MODEL_CONTEXTS", "POLICY_INPUTS", "PREDICTION_HEADS", "ModelConfig", "Rollout", "TrainConfig",
-    "TrainState", "buffer_capacity", "finite_episodes", "make_collect", "make_model", "make_model_update",
+    "TrainState", "buffer_capacity", "finite_episodes", "make_collect", "make_model", "make_model_optimizer", "make_model_update",
     "make_train", "mask_nonfinite", "policy_input_size",
 ]
 
@@ -91,6 +91,12 @@ def buffer_capacity(env: Any, config: TrainConfig, num_devices: int = 1) -> tupl
             f"num_envs={config.num_envs}; lower num_envs"
         )
     return capacity, message
+
+
+def make_model_optimizer(config: TrainConfig) -> optax.GradientTransformation:
+    """Adam on the model's nets with global-norm clipping, at the schedule's learning rate."""
+    return optax.chain(optax.clip_by_global_norm(config.model.max_grad_norm),
+                       optax.adam(model_schedule(config).learning_rate))
 
 
 def make_model_update(
@@ -192,9 +198,7 @@ def make_train(
         )
     collect = make_collect(env, config, layout=layout)
     policy_optimizer = ppo.make_optimizer(config.ppo)
-    model_optimizer = optax.chain(
-        optax.clip_by_global_norm(config.model.max_grad_norm), optax.adam(model_schedule(config).learning_rate)
-    )
+    model_optimizer = make_model_optimizer(config)
     model_update = make_model_update(model, config, model_optimizer, layout)
     input_size = policy_input_size(env, config)
     half = config.num_envs // 2

@@ -1,0 +1,1 @@
+"""Speed and model-quality measurements; run each as ``python -m benchmarks.NAME``."""

@@ -1,0 +1,53 @@
+"""One row per seed of a findbox ``--seeds`` run: what the findbox claim is judged on.
+
+    python -m benchmarks.findbox_seeds RUN_DIR [--train-seconds S] [--json OUT.json]
+
+Reads ``RUN_DIR/seed*/summary.json`` (``experiments.run --env findbox --seeds ...``) and
+writes a list of {"seed", "card", "date", "code", "box_touched_fraction",
+"first_contact_step_median", "train_seconds", ...}: the evaluation episodes' share that
+touched the box and the median 1-based step of their first contact, beside the random
+collector's share on the same xi draws. Run it where the training ran (the card is this
+machine's); ``--train-seconds`` is the whole command's wall time (all seeds trained at once).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from benchmarks import common
+
+
+def rows(run_dir: Path, train_seconds: float | None) -> list[dict]:
+    meta = common.metadata()
+    out = []
+    for summary_path in sorted(run_dir.glob("seed*/summary.json"), key=lambda p: int(p.parent.name[4:])):
+        s = json.loads(summary_path.read_text())
+        out.append({
+            "seed": s["seed"], "card": meta["card"], "date": meta["date"], "code": meta["code"],
+            "box_touched_fraction": s["box_touched_fraction"],
+            "first_contact_step_median": s.get("median_steps_to_first_contact"),
+            "random_policy_box_touched_fraction": s.get("random_policy_box_touched_fraction"),
+            "train_seconds": train_seconds if train_seconds is not None else s["train_seconds"],
+            "iterations": s["iterations"], "episodes": s["episodes"],
+        })
+    return out
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.findbox_seeds", description=__doc__.split("\n\n")[0])
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--train-seconds", type=float, help="wall time of the training command (default: the summaries')")
+    p.add_argument("--json", help="write the rows here")
+    args = p.parse_args(argv)
+    result = rows(args.run_dir, args.train_seconds)
+    if not result:
+        p.error(f"{args.run_dir}: no seed*/summary.json")
+    print(json.dumps(result, indent=1))
+    if args.json:
+        common.write_json(args.json, result)
+    return result
+
+
+if __name__ == "__main__":
+    main()
