@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import time
 from typing import NamedTuple
 
@@ -174,6 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--causal-window", type=int, help="with --context causal (default: the preset's)")
     p.add_argument("--prediction", choices=("affine", "mlp"), help="prediction head (default: the preset's)")
     p.add_argument("--target", choices=bkf.MODEL_TARGETS, help="model target (default: the preset's)")
+    p.add_argument("--model", type=json.loads, default={}, metavar="JSON",
+                   help='other ModelConfig fields, e.g. \'{"latent_size": 8}\'')
     p.add_argument("--pairs", type=int, help="episode pairs per collector (default: the size's)")
     p.add_argument("--steps", type=int, help="steps per episode (default: the env's, 250)")
     p.add_argument("--updates", type=int, help="model gradient steps (default: the size's)")
@@ -189,7 +192,7 @@ def grid_models(args) -> list[dict]:
     """The ModelConfig changes --grid compares: (pair, causal window 1) x targets x heads."""
     heads = [args.prediction] if args.prediction else ["mlp", "affine"]
     contexts = [{"context": "pair", "causal_window": None}, {"context": "causal", "causal_window": 1}]
-    return [{**c, "target": t, "prediction": h} for h in heads for c in contexts for t in bkf.MODEL_TARGETS]
+    return [{**args.model, **c, "target": t, "prediction": h} for h in heads for c in contexts for t in bkf.MODEL_TARGETS]
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -206,8 +209,9 @@ def main(argv: list[str] | None = None) -> dict:
 
     started = time.time()
     preset = presets.get("findbox", args.size)
-    changes = {k: v for k, v in (("context", args.context), ("causal_window", args.causal_window),
-                                 ("prediction", args.prediction), ("target", args.target)) if v is not None}
+    changes = {**args.model, **{k: v for k, v in (("context", args.context), ("causal_window", args.causal_window),
+                                                  ("prediction", args.prediction), ("target", args.target))
+                                if v is not None}}
     if args.context == "pair":
         changes.setdefault("causal_window", None)
     training_length = envs.make("findbox").episode_length

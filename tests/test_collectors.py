@@ -127,9 +127,9 @@ def test_collectors_refuse_the_wrong_environment(spots):
 
 def test_findbox_reaching_moves_the_hand_to_its_target():
     from envs.panda_findbox import PandaFindBox
-    from experiments.configs.presets import FINDBOX_SEARCH_START
+    from experiments.configs.presets import FINDBOX_START
 
-    env = PandaFindBox(episode_length=60, **FINDBOX_SEARCH_START)
+    env = PandaFindBox(episode_length=60, **FINDBOX_START)
     targets = C.reach_targets(env, jax.random.PRNGKey(0), 500)
     lo, hi = np.asarray(targets).min(0), np.asarray(targets).max(0)
     assert lo[0] >= 0.5 and hi[0] <= 0.7 and lo[1] >= -0.4 and hi[1] <= 0.4 and lo[2] >= 0.05 and hi[2] <= 0.2
@@ -159,9 +159,9 @@ def test_sweeps_cross_the_box_range_at_box_height_whatever_the_box():
     (the first paths checked by geometry); the collected actions do not depend on xi until
     the hand meets a box, and a box on the way is met while one far away is not."""
     from envs.panda_findbox import PandaFindBox
-    from experiments.configs.presets import FINDBOX_SEARCH_START
+    from experiments.configs.presets import FINDBOX_START
 
-    env = PandaFindBox(episode_length=150, **FINDBOX_SEARCH_START)
+    env = PandaFindBox(episode_length=150, **FINDBOX_START)
     paths = C.sweep_paths(env, jax.random.PRNGKey(0), 64)
     assert paths.shape == (64, 151, 3)
     start = C.ee_positions_host(env, np.asarray(env.q_init))

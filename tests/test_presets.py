@@ -44,6 +44,7 @@ def test_paper_preset_has_the_papers_settings_and_the_backends_size(env_name):
     assert all(getattr(paper.train, k) == getattr(sized_like.train, k) for k in keep)
     assert paper.train.model.hidden == sized_like.train.model.hidden
     assert paper.train.model.prediction == sized_like.train.model.prediction
+    assert paper.train.model.target == sized_like.train.model.target  # the paper does not state it
     # the curriculum is the sized preset's, at most the library defaults' 20 + 50 iterations
     assert paper.train.model_warmup == min(sized_like.train.model_warmup, 20)
     assert paper.train.clip_ramp == min(sized_like.train.clip_ramp, 50)

@@ -87,41 +87,41 @@ def _spots(name: str) -> Preset:
     )
 
 
-# Start pose of the findbox experiments: the hand pointing down 0.1 m above the box's top
-# face height, at the near edge of the box range (docs/tuning.md#findbox).
-FINDBOX_SEARCH_START = {"q_init": (0.0, -0.4186, 0.0, -2.5788, 0.0, 2.1601, 0.7854)}
+# Start pose of the findbox experiments: the hand pointing down at box height (0.1 m), just
+# beside the box range at (0.28, -0.58), so that turning joint 1 sweeps it across the range
+# (docs/tuning.md#findbox).
+FINDBOX_START = {"q_init": (-1.121, 0.5382, 0.0, -2.0217, 0.0, 2.7772, 0.7854)}
 FINDBOX_CONTACT_COST = 1e-2  # c_f per N of contact force
 
 
 def _findbox(name: str) -> Preset:
-    # The box shows only through contact, where the hand is: the mlp prediction head can
-    # express that as a function of the belief, the affine one cannot (docs/tuning.md#findbox,
-    # benchmarks/RESULTS.md#findbox-model-probe). The latent is small (xi is 2-D).
-    model = ModelConfig(hidden=(128, 128), latent_size=4, learning_rate=1e-3, batch_pairs=32, prediction="mlp")
-    # c: the library default. c_f: a 50 N table contact must cost more than the r_cur a
-    # table-contact step earns (experiments/gpu/findbox_session.py derives it from the
-    # model probe). The random collector's sigma is the initial policy's (2.5 rad/s^2).
+    # The causal window-1 loss on the residual target (the motion the arm's controller does
+    # not explain): a first box contact pays a fifth to a third of its surprise and free
+    # motion next to nothing; with the pair loss a first contact paid ~0 (docs/tuning.md#findbox,
+    # benchmarks/RESULTS.md#findbox-model-probe). The latent is small (xi is 2-D); the belief in
+    # the policy input and pink exploration noise, as for spots.
+    model = ModelConfig(hidden=(128, 128), latent_size=4, learning_rate=1e-3, batch_pairs=32, prediction="mlp",
+                        context="causal", causal_window=1, target="residual")
     common = dict(model=model, contact_cost_coef=FINDBOX_CONTACT_COST, control_cost_coef=1e-3,
-                  random_action_std=2.5)
+                  random_action_std=2.5, policy_input="state_belief", model_warmup=20, model_epochs=8,
+                  model_warmup_epochs=16)
     if name == "cpu":
-        # 32 episodes of 250 steps per iteration: 8000 MJX control steps, a smoke-scale run.
         return Preset(
             "cpu",
-            TrainConfig(num_envs=32, model_warmup=20, clip_ramp=20, model_epochs=4, buffer_episodes=4000,
-                        ppo=PPOConfig(minibatches=4), **common),
-            iterations=150,
-            description="SMOKE RUN on the CPU (32 episodes x 150 iterations, ~11 min on 2 cores; far from "
-                        "the paper's scale: use a GPU for that)",
-            env_overrides=FINDBOX_SEARCH_START,
+            TrainConfig(num_envs=32, clip_ramp=20, buffer_episodes=4000,
+                        ppo=PPOConfig(minibatches=4, noise_exponent=1.0), **common),
+            iterations=180,
+            description="small CPU run (32 episodes x 180 iterations, ~15 min on 2 cores; the paper's "
+                        "scale needs a GPU)",
+            env_overrides=FINDBOX_START,
         )
     return Preset(
         "gpu",
-        TrainConfig(num_envs=2048, model_warmup=20, clip_ramp=30, model_epochs=4,
-                    ppo=PPOConfig(minibatches=8, entropy_coef=0.0),
+        TrainConfig(num_envs=512, clip_ramp=30, ppo=PPOConfig(minibatches=8, noise_exponent=1.0),
                     **{**common, "model": dataclasses.replace(model, batch_pairs=128)}),
-        iterations=200,
-        description="GPU run: 2048 parallel episodes x 200 iterations",
-        env_overrides=FINDBOX_SEARCH_START,
+        iterations=150,
+        description="GPU run: 512 parallel episodes x 150 iterations",
+        env_overrides=FINDBOX_START,
     )
 
 
