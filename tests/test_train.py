@@ -211,6 +211,28 @@ def test_nonfinite_episodes_are_masked_and_parameters_stay_finite():
     assert np.isfinite(float(metrics["model_loss"]))
 
 
+@dataclasses.dataclass(frozen=True)
+class _OneSidedNaNSpots(type(ENV)):
+    """Spots whose physics turns NaN where the 4th action pushes hard right: each episode on
+    its own, so a pair often has one finite and one masked episode."""
+
+    def step(self, state, action):
+        new = super().step(state, action)
+        bad = (state.t == 3) & (action[0] > 8.0)
+        return new.replace(obs=jnp.where(bad, jnp.nan, new.obs))
+
+
+def test_a_nonfinite_episode_keeps_its_whole_pair_out_of_the_model_buffer():
+    init_fn, train_step = make_train(_OneSidedNaNSpots(episode_length=20), dataclasses.replace(CONFIG, num_envs=64,
+                                                                                            buffer_episodes=64))
+    ts, metrics = train_step(init_fn(jax.random.PRNGKey(0)))
+    obs, valid = np.asarray(ts.buffer.obs), np.asarray(ts.buffer.valid)  # (32, 2, T+1, 3), (32,)
+    masked = np.all(obs == 0.0, axis=(2, 3))  # (32, 2): the masked (zeroed) episodes of each pair
+    assert 0 < int(metrics["nonfinite_episodes"]) == masked.sum()
+    assert np.any(masked[:, 0] & ~masked[:, 1]) and np.any(~masked[:, 0] & masked[:, 1])  # one-sided pairs exist
+    np.testing.assert_array_equal(valid, ~masked.any(axis=1))
+
+
 @pytest.mark.parametrize(
     "change, message",
     [
