@@ -15,10 +15,12 @@ collector and class, the step count and the per-step means of r_cur = eps_pre - 
 and eps_pre, and the mean r_cur summed over an episode.
 
 Two figures decide whether a policy paid with this model is paid for finding the box
-(``verdict``): r_cur at a first box contact should be a good share of its eps_pre, and
-the r_cur that free motion earns over a training episode (random collector, per free step
-x the findbox episode length) should be small against what one first contact earns
-(the smallest of random reach and sweep). A model-quality probe, not a speed figure.
+(``verdict``): r_cur at a first box contact should be a good share of its eps_pre (at
+least FIRST_CONTACT_SHARE over all collectors' first contacts), and the r_cur that free
+motion earns, or costs, over a training episode (random collector, per free step x the
+findbox episode length) should be small against what one first contact earns (under
+FREE_AGAINST_CONTACT of the smaller of random reach's and sweep's). A model-quality
+probe, not a speed figure.
 """
 from __future__ import annotations
 
@@ -45,7 +47,6 @@ TABLE_DEPTH = 0.02  # m below the table top: where the table-reach collector aim
 UPDATES_PER_CALL = 50  # model gradient steps per compiled update call
 FIRST_CONTACT_SHARE = 0.2  # the first contact's r_cur should be at least this share of its eps_pre
 FREE_AGAINST_CONTACT = 0.25  # an episode of free motion should earn under this share of one contact
-MIN_FIRST_CONTACTS = 4  # collectors with fewer held-out first contacts are not judged
 
 
 class Size(NamedTuple):
@@ -150,19 +151,24 @@ def score(model, params, d: dict[str, np.ndarray], held: int) -> dict:
 
 
 def verdict(by_collector: dict, episode_length: int) -> dict:
-    """The two figures that say whether the box pays (module docstring), and whether they pass."""
+    """The two figures that say whether the box pays (module docstring), and whether they pass.
+    The first-contact share pools every collector's first contacts (few collectors have many);
+    the per-collector shares are reported beside it."""
+    firsts = [r["first_contact"] for r in by_collector.values() if r["first_contact"]["steps"]]
+    pooled = (sum(f["r_cur"] * f["steps"] for f in firsts) / sum(f["eps_pre"] * f["steps"] for f in firsts)
+              if firsts else None)
     shares = {name: r["first_contact"]["r_cur"] / r["first_contact"]["eps_pre"]
-              for name, r in by_collector.items() if r["first_contact"]["steps"] >= MIN_FIRST_CONTACTS}
+              for name, r in by_collector.items() if r["first_contact"]["steps"]}
     contact = [by_collector[n]["first_contact"]["r_cur"] for n in ("random_reach", "sweep")
                if by_collector[n]["first_contact"]["steps"]]
     free_episode = by_collector["random"]["free"]["r_cur"] * episode_length
     smallest = min(contact) if contact else None
     return {
-        "first_contact_share": shares,
+        "first_contact_share": pooled, "first_contact_share_by_collector": shares,
         "free_r_cur_per_training_episode": free_episode,
         "smallest_first_contact_r_cur": smallest,
-        "first_contact_share_passes": bool(shares) and min(shares.values()) >= FIRST_CONTACT_SHARE,
-        "free_against_contact_passes": smallest is not None and free_episode < FREE_AGAINST_CONTACT * smallest,
+        "first_contact_share_passes": pooled is not None and pooled >= FIRST_CONTACT_SHARE,
+        "free_against_contact_passes": smallest is not None and abs(free_episode) < FREE_AGAINST_CONTACT * smallest,
     }
 
 
@@ -254,8 +260,9 @@ def print_table(result: dict) -> None:
                  for c in CLASSES]
         print(f"{name:<13}" + "".join(f"{c:>24}" for c in cells) + f"{r['episode_r_cur_sum']:>15.4g}")
     v = result["verdict"]
-    shares = ", ".join(f"{k} {s:.0%}" for k, s in v["first_contact_share"].items())
-    print(f"first contact r_cur / eps_pre: {shares} (>= {FIRST_CONTACT_SHARE:.0%}: "
+    shares = ", ".join(f"{k} {s:.0%}" for k, s in v["first_contact_share_by_collector"].items())
+    pooled = "-" if v["first_contact_share"] is None else f"{v['first_contact_share']:.0%}"
+    print(f"first contact r_cur / eps_pre: {pooled} over all ({shares}; >= {FIRST_CONTACT_SHARE:.0%}: "
           f"{v['first_contact_share_passes']}); free motion per training episode "
           f"{v['free_r_cur_per_training_episode']:.4g} vs smallest first contact "
           f"{v['smallest_first_contact_r_cur']} (< {FREE_AGAINST_CONTACT}x: {v['free_against_contact_passes']})")
