@@ -119,8 +119,8 @@ def _findbox(name: str) -> Preset:
         "gpu",
         TrainConfig(num_envs=512, clip_ramp=30, ppo=PPOConfig(minibatches=8, noise_exponent=1.0),
                     **{**common, "model": dataclasses.replace(model, batch_pairs=128)}),
-        iterations=150,
-        description="GPU run: 512 parallel episodes x 150 iterations",
+        iterations=120,
+        description="GPU run: 512 parallel episodes x 120 iterations",
         env_overrides=FINDBOX_START,
     )
 
