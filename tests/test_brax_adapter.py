@@ -54,7 +54,8 @@ def _carry_types(tree):
     return jax.tree.map(lambda x: (x.shape, x.dtype, x.weak_type), tree)
 
 
-@pytest.mark.parametrize("name", ["spots", "findbox", "fetchslide"])
+@pytest.mark.parametrize("name", ["spots", pytest.param("findbox", marks=pytest.mark.mjx),
+                                  pytest.param("fetchslide", marks=pytest.mark.mjx)])
 def test_eval_wrapped_step_keeps_the_scan_carry(name):
     """What a trainer's scan needs of every env: step returns reset's pytree, shapes and dtypes.
 

@@ -125,6 +125,7 @@ def test_collectors_refuse_the_wrong_environment(spots):
         C.collect_random(spots, 0.0, 2, jax.random.PRNGKey(0))
 
 
+@pytest.mark.mjx
 def test_findbox_reaching_moves_the_hand_to_its_target():
     from envs.panda_findbox import PandaFindBox
     from experiments.configs.presets import FINDBOX_START
@@ -154,6 +155,7 @@ def test_findbox_reaching_moves_the_hand_to_its_target():
     assert info["box_contact_force"][0].max() == 0  # ... which the free reach never touched
 
 
+@pytest.mark.mjx
 def test_sweeps_cross_the_box_range_at_box_height_whatever_the_box():
     """Sweep paths start at the start pose's hand and run at box height across the range
     (the first paths checked by geometry); the collected actions do not depend on xi until

@@ -15,6 +15,8 @@ pytest.importorskip("mujoco.mjx")
 from envs import fetch_slide  # noqa: E402
 from envs.fetch_slide import FetchSlide  # noqa: E402
 
+pytestmark = pytest.mark.mjx  # MuJoCo-MJX physics: run in the `-m mjx` process (conftest.py)
+
 B, T = 3, 20
 GOAL_XY = jnp.array([0.4, 0.0])
 FAR_PUCK_XY = jnp.array([[0.7, -0.5]] * B)  # out of the gripper's way

@@ -22,6 +22,8 @@ from envs.panda_findbox import (
     ASSET_PATH, BOX_HALF_SIZE, JOINT_VELOCITY_LIMITS, READY_POSE, ROBOT_GEOMS, PandaFindBox,
 )
 
+pytestmark = pytest.mark.mjx  # MuJoCo-MJX physics: run in the `-m mjx` process (conftest.py)
+
 T = 100
 # Joint configuration whose tool centre point is at (0.55, 0, 0.11): inside a box at x = 0.6,
 # y = 0 (found by damped least-squares IK on the model; the reach beside the box checks it).

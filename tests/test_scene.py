@@ -15,6 +15,8 @@ from mujoco import mjx
 import envs
 from envs.scene import SceneEnv
 
+pytestmark = pytest.mark.mjx  # MuJoCo-MJX physics: run in the `-m mjx` process (conftest.py)
+
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 # A box that slides on the floor (x, z) and a pendulum whose tip mass and position are unknown.
