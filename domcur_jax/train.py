@@ -43,7 +43,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from domcur_jax import bkf, ppo, rewards
+from domcur_jax import bkf, model_loss, ppo, rewards
 from domcur_jax.buffer import EpisodeBuffer, device_memory_bytes, episode_bytes, fit_capacity
 from domcur_jax.collect import Rollout, finite_episodes, make_collect, mask_nonfinite
 from domcur_jax.config import (METHODS, MODEL_CONTEXTS, POLICY_INPUTS, PREDICTION_HEADS, ModelConfig, TrainConfig,
@@ -107,7 +107,7 @@ def make_model_update(
     of Eq. 6 gradient steps on pairs sampled from the buffer (each batch split by ``layout``)."""
     schedule = model_schedule(config)
     model_grad = jax.value_and_grad(
-        lambda nets, stats, obs, actions, weights, key: bkf.batch_loss(
+        lambda nets, stats, obs, actions, weights, key: model_loss.batch_loss(
             model, config.model, bkf.ModelParams(nets=nets, stats=stats), obs, actions, weights, key),
         has_aux=True,
     )

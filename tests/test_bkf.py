@@ -8,7 +8,7 @@ import optax
 import pytest
 
 import envs
-from domcur_jax import bkf
+from domcur_jax import bkf, model_loss
 from domcur_jax.evaluation import collectors
 
 MODEL = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16))
@@ -123,14 +123,14 @@ def test_loss_never_scores_a_transition_with_a_belief_built_from_it(params):
     context = jax.random.normal(jax.random.PRNGKey(6), (11, 3))
     target = 100.0 + jax.random.normal(jax.random.PRNGKey(7), (11, 3))  # distinguishable values
     actions = jnp.zeros((10, 2))
-    pred, l2 = spy.pair_loss(params, context, actions, target, actions, jax.random.PRNGKey(8), 64, 64, 1e-3)
+    pred, l2 = model_loss.pair_loss(spy, params, context, actions, target, actions, jax.random.PRNGKey(8), 64, 64, 1e-3)
     measured = np.concatenate(_SpyBKF.seen)
     assert measured.shape[0] == 10  # the whole context episode, once
     assert np.all(measured < 50.0)  # and nothing from the target episode
     assert float(pred) > 0 and float(l2) >= 0
     # Changing the target episode cannot change the beliefs: the loss only moves
     # through the residuals, so scoring the context against itself is a different number.
-    self_scored = spy.pair_loss(params, context, actions, context, actions, jax.random.PRNGKey(8), 64, 64, 1e-3)
+    self_scored = model_loss.pair_loss(spy, params, context, actions, context, actions, jax.random.PRNGKey(8), 64, 64, 1e-3)
     assert float(self_scored[0]) != float(pred)
     np.testing.assert_allclose(self_scored[1], l2)
 
@@ -156,7 +156,7 @@ def test_gapped_loss_keeps_targets_away_from_context(params, seed):
     spy = _IndexSpyBKF(3, 2, latent_size=4, hidden=(16, 16))
     steps = 20
     obs = jnp.broadcast_to(jnp.arange(steps + 1, dtype=jnp.float32)[:, None], (steps + 1, 3))  # s_t = t
-    pred, _ = spy.gapped_loss(params, obs, jnp.zeros((steps, 2)), jax.random.PRNGKey(seed), 1e-3)
+    pred, _ = model_loss.gapped_loss(spy, params, obs, jnp.zeros((steps, 2)), jax.random.PRNGKey(seed), 1e-3)
     context = set(np.concatenate(_IndexSpyBKF.context).astype(int))
     targets = set(np.concatenate(_IndexSpyBKF.targets).astype(int))
     assert len(context) == len(targets) == steps // 4
@@ -179,7 +179,7 @@ def test_causal_loss_scores_each_target_only_with_beliefs_from_its_past(params, 
     steps = 12
     obs = jax.random.normal(jax.random.PRNGKey(3), (steps + 1, 3))
     actions = jax.random.normal(jax.random.PRNGKey(4), (steps, 2))
-    pred, l2 = model.causal_loss(params, obs, actions, jax.random.PRNGKey(5), 64, 64, 1e-3, window)
+    pred, l2 = model_loss.causal_loss(model, params, obs, actions, jax.random.PRNGKey(5), 64, 64, 1e-3, window)
     beliefs = model.filter_sequence(params, obs[:-1], actions, obs[1:])
     errors = []
     for n in range(steps):
@@ -191,7 +191,7 @@ def test_causal_loss_scores_each_target_only_with_beliefs_from_its_past(params, 
     # A target's outcome never reaches the beliefs it is scored with: changing the last
     # state (the outcome of the last target only) moves the loss only through residuals.
     moved = obs.at[-1].add(5.0)
-    grad = jax.grad(lambda o: model.causal_loss(params, o, actions, jax.random.PRNGKey(5), 64, 64, 0.0, window)[0])
+    grad = jax.grad(lambda o: model_loss.causal_loss(model, params, o, actions, jax.random.PRNGKey(5), 64, 64, 0.0, window)[0])
     g_direct = grad(moved)[-1]
     b, c = model.head.coefficients(params.nets["predict"], model._inputs(params.stats, moved[-2], actions[-1]))
     residuals = jnp.stack([
@@ -223,7 +223,7 @@ def test_pair_loss_equals_the_mean_error_of_every_belief_on_every_target(params)
     target = 3.0 * jax.random.normal(jax.random.PRNGKey(21), (steps + 1, 3))
     ca = jax.random.normal(jax.random.PRNGKey(22), (steps, 2))
     ta = jax.random.normal(jax.random.PRNGKey(23), (steps, 2))
-    pred, _ = model.pair_loss(params, context, ca, target, ta, jax.random.PRNGKey(24), 64, 64, 1e-3)
+    pred, _ = model_loss.pair_loss(model, params, context, ca, target, ta, jax.random.PRNGKey(24), 64, 64, 1e-3)
     beliefs = model.filter_sequence(params, context[:-1], ca, context[1:])
     pairs = [(t, n) for t in range(steps + 1) for n in range(steps)]
     np.testing.assert_allclose(float(pred), _direct_mean_error(model, params, beliefs, pairs, context, ca, target, ta),
@@ -241,7 +241,7 @@ def test_subsampled_causal_loss_scores_the_sampled_past_beliefs_of_each_sampled_
     obs = jax.random.normal(jax.random.PRNGKey(30), (steps + 1, 3))
     actions = jax.random.normal(jax.random.PRNGKey(31), (steps, 2))
     key = jax.random.PRNGKey(32)
-    pred, _ = model.causal_loss(params, obs, actions, key, num_beliefs, num_targets, 1e-3, window)
+    pred, _ = model_loss.causal_loss(model, params, obs, actions, key, num_beliefs, num_targets, 1e-3, window)
     k_belief, k_target = jax.random.split(key)  # the same draws as causal_loss
     ts = np.asarray(jax.random.permutation(k_belief, steps + 1)[:num_beliefs])
     ns = np.asarray(jax.random.permutation(k_target, steps)[:num_targets])
@@ -261,7 +261,7 @@ def _train(model, params, context_obs, context_act, target_obs, target_act, step
         p = params.replace(nets=nets)
         k_idx, k_loss = jax.random.split(key)
         idx = jax.random.randint(k_idx, (batch,), 0, context_obs.shape[0])
-        pred, l2 = jax.vmap(lambda co, ca, to, ta, k: model.pair_loss(p, co, ca, to, ta, k, 128, 128, 1e-3))(
+        pred, l2 = jax.vmap(lambda co, ca, to, ta, k: model_loss.pair_loss(model, p, co, ca, to, ta, k, 128, 128, 1e-3))(
             context_obs[idx], context_act[idx], target_obs[idx], target_act[idx], jax.random.split(k_loss, batch)
         )
         return jnp.mean(pred + l2)
@@ -353,7 +353,7 @@ def trained_spots_model(prediction="affine", context="pair", window=None):
     def loss(nets, key):
         k_idx, k_loss = jax.random.split(key)
         idx = jax.random.randint(k_idx, (32,), 0, pairs)
-        return bkf.batch_loss(model, config, p.replace(nets=nets), obs[idx], actions[idx], jnp.ones(32), k_loss)[0]
+        return model_loss.batch_loss(model, config, p.replace(nets=nets), obs[idx], actions[idx], jnp.ones(32), k_loss)[0]
 
     @jax.jit
     def run(nets):

@@ -6,7 +6,7 @@ import numpy as np
 import optax
 import pytest
 
-from domcur_jax import bkf, heads
+from domcur_jax import bkf, heads, model_loss
 from domcur_jax.networks import MLP
 
 HALF_WIDTH = 0.3  # the synthetic target is 1 where |s - mu| < HALF_WIDTH
@@ -139,7 +139,7 @@ def test_windowed_causal_loss_with_the_mlp_head_equals_a_direct_loop():
     steps, window = 10, 3
     obs = jax.random.normal(jax.random.PRNGKey(3), (steps + 1, 3))
     actions = jax.random.normal(jax.random.PRNGKey(4), (steps, 2))
-    pred, _ = model.causal_loss(params, obs, actions, jax.random.PRNGKey(5), 64, 64, 1e-3, window)
+    pred, _ = model_loss.causal_loss(model, params, obs, actions, jax.random.PRNGKey(5), 64, 64, 1e-3, window)
     beliefs = model.filter_sequence(params, obs[:-1], actions, obs[1:])
     errors = [
         float(model.prediction_error(params, bkf.Belief(mean=beliefs.mean[t], var=beliefs.var[t]),
