@@ -46,8 +46,15 @@ def metadata() -> dict:
         "date": datetime.date.today().isoformat(), "code": code_version(), "card": card(),
         "backend": jax.default_backend(), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         "jax": jax.__version__, "python": platform.python_version(),
-        "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
+        "command": command_line(),
     }
+
+
+def command_line() -> str:
+    """How this process was started, as one would type it (``python -m NAME ...`` for a module)."""
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    program = f"python -m {spec.name}" if spec is not None else f"python {sys.argv[0]}"
+    return " ".join([program, *sys.argv[1:]])
 
 
 def write_json(path: str | os.PathLike, result: object) -> Path:

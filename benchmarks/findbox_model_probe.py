@@ -213,7 +213,7 @@ def main(argv: list[str] | None = None) -> dict:
     import envs
     from experiments.configs import presets
 
-    started = time.time()
+    started, meta = time.time(), common.metadata()  # the code as it was when the run started
     preset = presets.get("findbox", args.size)
     changes = {**args.model, **{k: v for k, v in (("context", args.context), ("causal_window", args.causal_window),
                                                   ("prediction", args.prediction), ("target", args.target))
@@ -241,7 +241,7 @@ def main(argv: list[str] | None = None) -> dict:
             "model_loss_first_last": [losses[0], losses[-1]],
             "by_collector": by_collector, "verdict": verdict(by_collector, training_length),
             "collect_seconds": round(collected, 1), "train_seconds": round(time.time() - trained, 1),
-            **common.metadata(), "device": common.card(),
+            **meta, "device": meta["card"],
         }
         print_table(result)
         results.append(result)
