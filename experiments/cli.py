@@ -9,6 +9,7 @@ import importlib
 import io
 import json
 import os
+import re
 import signal
 import sys
 import threading
@@ -31,8 +32,45 @@ class Stopped(Exception):
 
 class ArgumentParser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:  # argparse's own errors: one line, exit code 2
+        # A value our types refuse reads "--flag must be ...", as the planners' checks do.
+        message = re.sub(r"^argument (\S+): (must be )", r"\1 \2", message)
         print(f"error: {message}", file=sys.stderr)
         raise SystemExit(USAGE_ERROR)
+
+
+def _bounded_int(text: str, low: int, words: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"must be {words}, got {value}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type of a count: an integer >= 1."""
+    return _bounded_int(text, 1, "a positive integer")
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type of an integer >= 0 (a seed, a count that may be zero)."""
+    return _bounded_int(text, 0, ">= 0")
+
+
+def new_output_dir(out: Path, flag: str = "--out", occupied: Callable[[Path], str] | None = None) -> Path:
+    """``out`` if a command may write its results there: a new or empty directory, never one
+    holding earlier results. ``occupied(out)`` words the refusal of a non-empty ``out``
+    (default: "exists and is not empty; choose a new directory")."""
+    for parent in out.parents:
+        if parent.exists() and not parent.is_dir():
+            raise UsageError(f"{flag} {out}: {parent} is a file, not a directory")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"{flag} {out} exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()):
+        why = occupied(out) if occupied else "exists and is not empty; choose a new directory"
+        raise UsageError(f"{flag} {out} {why}")
+    return out
 
 
 def _one_line(error: BaseException) -> str:

@@ -89,7 +89,7 @@ from typing import Any
 
 from experiments import collector_registry as registry
 from experiments import tables
-from experiments.cli import ArgumentParser, UsageError, run_main
+from experiments.cli import ArgumentParser, UsageError, new_output_dir, positive_int, run_main
 from experiments.eval_settings import (
     PAPER_ENV_NAMES, PREDICTION_AFTER, TRAIN_FRACTION, XI_ERROR_AFTER, EvalSettings, Protocol, default_settings,
     make_protocol, scene_settings,
@@ -118,18 +118,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", nargs="+", metavar="DIR",
                    help="experiments.run directories with trained policies (domain_curiosity, curiosity; fetchslide "
                         "also task); methods not given are trained here under OUT/runs")
-    p.add_argument("--seeds", type=int, help="evaluation seeds: new data and new evaluators each (default: 2 cpu, 3 gpu)")
+    p.add_argument("--seeds", type=positive_int, help="evaluation seeds: new data and new evaluators each (default: 2 cpu, 3 gpu)")
     p.add_argument("--out", help="new (or empty) output directory (default evaluations/<env>-<preset>-<time>)")
     p.add_argument("--preset", default="auto",
                    help=f"one of {', '.join(PRESET_NAMES)}: sizes of the evaluation and settings of any policy trained "
                         "here; auto = cpu on a CPU, gpu otherwise; paper = the paper's settings, sized like auto")
-    p.add_argument("--episodes", type=int, help="episodes per collector and seed (default: the preset's)")
+    p.add_argument("--episodes", type=positive_int, help="episodes per collector and seed (default: the preset's)")
     p.add_argument("--collectors", nargs="+", metavar="NAME",
                    help="collectors to evaluate (default: all of the env's; the reference one is required)")
-    p.add_argument("--evaluator-steps", type=int, help="training updates of each identifier / next-state model")
-    p.add_argument("--episode-length", type=int, help="steps per collected episode (default: the preset's)")
-    p.add_argument("--train-iterations", type=int, help="iterations of policies trained here (default: the preset's)")
-    p.add_argument("--train-num-envs", type=int, help="parallel episodes of policies trained here (default: the preset's)")
+    p.add_argument("--evaluator-steps", type=positive_int, help="training updates of each identifier / next-state model")
+    p.add_argument("--episode-length", type=positive_int, help="steps per collected episode (default: the preset's)")
+    p.add_argument("--train-iterations", type=positive_int, help="iterations of policies trained here (default: the preset's)")
+    p.add_argument("--train-num-envs", type=positive_int, help="parallel episodes of policies trained here (default: the preset's)")
     return p
 
 
@@ -148,11 +148,6 @@ class Plan:
 
 
 # --- planning ----------------------------------------------------------------------------
-
-
-def _positive(name: str, value: int | None) -> None:
-    if value is not None and (not isinstance(value, int) or value <= 0):
-        raise UsageError(f"{name} must be a positive integer, got {value}")
 
 
 def _settings(args: argparse.Namespace, env_name: str, preset: Any) -> EvalSettings:
@@ -207,12 +202,12 @@ def _short_episode_notes(env_name: str, sequence_steps: int) -> list[str]:
 def _new_out(given: str | None, env_name: str, preset_name: str) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = Path(given) if given else Path("evaluations") / f"{env_name}-{preset_name}-{stamp}"
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out} exists and is not a directory")
-    if out.is_dir() and any(out.iterdir()):
+
+    def occupied(out: Path) -> str:
         hint = f"; reuse its policies with --runs {out / 'runs'}/*" if (out / "runs").is_dir() else ""
-        raise UsageError(f"--out {out} exists and is not empty; choose a new directory{hint}")
-    return out
+        return f"exists and is not empty; choose a new directory{hint}"
+
+    return new_output_dir(out, occupied=occupied)
 
 
 def _policies(args: argparse.Namespace, env_name: str, preset: Any, collectors: list[str], out: Path,
@@ -265,8 +260,6 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
         preset = scene_presets.preset_for(env_name, args.preset, args.scene)
     except ValueError as error:
         raise UsageError(str(error)) from None
-    for name in ("seeds", "episodes", "evaluator_steps", "episode_length", "train_iterations", "train_num_envs"):
-        _positive("--" + name.replace("_", "-"), getattr(args, name))
     settings = _settings(args, env_name, preset)
     collectors = _collectors(args.collectors, env_name)
     notes = _short_episode_notes(env_name, settings.sequence_steps)

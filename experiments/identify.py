@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from experiments.cli import ArgumentParser, UsageError, run_main
+from experiments.cli import ArgumentParser, UsageError, new_output_dir, non_negative_int, positive_int, run_main
 
 TRAIN_FRACTION = 0.6
 REPORT_AFTER = (1, 10, 50, 100, 200)  # samples; those <= T are reported
@@ -65,8 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="recorded episodes: arrays obs (N,T+1,obs), actions (N,T,act), xi (N,xi) "
                         "[, weights (N,)] [, sequence_group (N,) integer ids]")
     p.add_argument("--out", metavar="DIR", help="new (or empty) output directory (default: FILE_identify/ beside the data)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the split and the training (default 0)")
-    p.add_argument("--steps", type=int, default=3000, help="training updates (default 3000)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the split and the training (default 0)")
+    p.add_argument("--steps", type=positive_int, default=3000, help="training updates (default 3000)")
     p.add_argument("--split", choices=("group", "episode"),
                    help="hold out whole sequence groups or single episodes (default: group if the file has "
                         "sequence_group, else episode)")
@@ -111,18 +111,10 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
 
     from domcur_jax.evaluation.dataset import load_npz, split
 
-    if args.steps <= 0:
-        raise UsageError(f"--steps must be a positive integer, got {args.steps}")
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
     data = Path(args.data)
     if not data.is_file():
         raise UsageError(f"--data {data}: no such file")
-    out = Path(args.out) if args.out else data.with_name(data.stem + "_identify")
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out} exists and is not a directory")
-    if out.is_dir() and any(out.iterdir()):
-        raise UsageError(f"--out {out} exists and is not empty; choose a new directory")
+    out = new_output_dir(Path(args.out) if args.out else data.with_name(data.stem + "_identify"))
     try:
         ds = load_npz(data)
     except ValueError as error:

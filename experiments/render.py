@@ -29,7 +29,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from experiments.cli import ArgumentParser, UsageError, run_main
+from experiments.cli import ArgumentParser, UsageError, non_negative_int, positive_int, run_main
 from experiments.video import FORMATS
 
 MUJOCO_ENVS = ("findbox", "fetchslide", "scene")
@@ -41,12 +41,12 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog="OpenGL (findbox, fetchslide, scene): MUJOCO_GL=egl (a GPU, or Mesa's EGL on a CPU) or "
                               "osmesa (CPU); unset: egl where libEGL loads, else osmesa. spots needs none.")
     p.add_argument("run_dir", metavar="RUN_DIR", help="an experiments.run directory (one seed's)")
-    p.add_argument("--episodes", type=int, default=4, metavar="N", help="evaluation episodes to show, one after another (default 4)")
-    p.add_argument("--steps", type=int, metavar="N", help="show only the first N steps of each episode (default: all)")
+    p.add_argument("--episodes", type=positive_int, default=4, metavar="N", help="evaluation episodes to show, one after another (default 4)")
+    p.add_argument("--steps", type=positive_int, metavar="N", help="show only the first N steps of each episode (default: all)")
     p.add_argument("--out", metavar="FILE", help=f"the video, {' or '.join(FORMATS)} (default RUN_DIR/episodes.mp4)")
-    p.add_argument("--stills", type=int, default=0, metavar="K", help="also write K evenly spaced frames as PNGs beside the video")
-    p.add_argument("--width", type=int, default=640, help="frame width in pixels (MuJoCo envs; default 640)")
-    p.add_argument("--height", type=int, default=480, help="frame height in pixels (MuJoCo envs; default 480)")
+    p.add_argument("--stills", type=non_negative_int, default=0, metavar="K", help="also write K evenly spaced frames as PNGs beside the video")
+    p.add_argument("--width", type=positive_int, default=640, help="frame width in pixels (MuJoCo envs; default 640)")
+    p.add_argument("--height", type=positive_int, default=480, help="frame height in pixels (MuJoCo envs; default 480)")
     return p
 
 
@@ -70,13 +70,6 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
     """Check everything (and, for a MuJoCo env, that OpenGL renders) before loading the policy."""
     from experiments import runs_io
 
-    for name in ("episodes", "width", "height"):
-        if getattr(args, name) <= 0:
-            raise UsageError(f"--{name} must be a positive integer, got {getattr(args, name)}")
-    if args.steps is not None and args.steps <= 0:
-        raise UsageError(f"--steps must be a positive integer, got {args.steps}")
-    if args.stills < 0:
-        raise UsageError(f"--stills must be >= 0, got {args.stills}")
     path = Path(args.run_dir)
     record = runs_io.read_record(path, "RUN_DIR")
     env_name, overrides = record["env"], record.get("env_overrides", {})

@@ -29,7 +29,7 @@ import time
 from typing import Any, Callable
 
 from domcur_jax.distributed import is_primary
-from experiments.cli import ArgumentParser, UsageError, run_main
+from experiments.cli import ArgumentParser, UsageError, non_negative_int, positive_int, run_main
 from experiments.run_eval import evaluation_collect, evaluation_env, evaluation_key
 from experiments.run_files import (RunFiles, Trainer, keep_earlier_results, read_metrics, seed_keys,
                                    write_atomically)
@@ -73,14 +73,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "(DIR/seed<s>) and an aggregate summary in DIR; excludes --seed")
     p.add_argument("--out", help="new run directory (default runs/<env>-<method>-seed<N>-<time>)")
     p.add_argument("--resume", metavar="DIR", help="continue the run (or --seeds directory) in DIR from its latest checkpoint")
-    p.add_argument("--iterations", type=int, help="train_step calls (default: the preset's)")
-    p.add_argument("--num-envs", type=int, help="parallel episodes per iteration (default: the preset's)")
-    p.add_argument("--eval-episodes", type=int, help="fresh evaluation episodes (default 100)")
-    p.add_argument("--eval-steps", type=int, help="steps per evaluation episode (default: the training length)")
-    p.add_argument("--devices", type=int, metavar="N",
+    p.add_argument("--iterations", type=positive_int, help="train_step calls (default: the preset's)")
+    p.add_argument("--num-envs", type=positive_int, help="parallel episodes per iteration (default: the preset's)")
+    p.add_argument("--eval-episodes", type=positive_int, help="fresh evaluation episodes (default 100)")
+    p.add_argument("--eval-steps", type=positive_int, help="steps per evaluation episode (default: the training length)")
+    p.add_argument("--devices", type=positive_int, metavar="N",
                    help="split the parallel episodes and the model buffer over the first N devices (default: "
                         "all visible, of every host of a multi-host run; README, 'Several devices and hosts')")
-    p.add_argument("--checkpoint-every", type=int,
+    p.add_argument("--checkpoint-every", type=non_negative_int,
                    help="iterations between full checkpoints (default 100); 0 = none, only the final lean "
                         "policy export (policy/): small enough to copy, enough for experiments.evaluate, "
                         "but the run cannot be resumed")

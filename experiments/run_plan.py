@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from experiments.cli import UsageError
+from experiments.cli import UsageError, new_output_dir
 
 # The one figure per env that says whether the exploration worked (aggregated over seeds).
 KEY_FIGURES = {"spots": "all_spots_fraction", "findbox": "box_touched_fraction",
@@ -58,11 +58,6 @@ class SeedsPlan:
         return [run.seed for run in self.runs]
 
 
-def _positive(name: str, value: int | None) -> None:
-    if value is not None and value <= 0:
-        raise UsageError(f"{name} must be a positive integer, got {value}")
-
-
 def _is_run_dir(path: Path) -> bool:
     return (path / "config.json").is_file()
 
@@ -71,11 +66,7 @@ def _is_seeds_dir(path: Path) -> bool:
     return (path / SEEDS_FILE).is_file()
 
 
-def _check_numbers(args: argparse.Namespace) -> None:
-    for name in ("iterations", "num_envs", "eval_episodes", "eval_steps", "devices"):
-        _positive("--" + name.replace("_", "-"), getattr(args, name))
-    if args.checkpoint_every is not None and args.checkpoint_every < 0:
-        raise UsageError(f"--checkpoint-every must be >= 0, got {args.checkpoint_every}")
+def _check_seeds(args: argparse.Namespace) -> None:
     if args.seed is not None and args.seeds is not None:
         raise UsageError("--seed and --seeds exclude each other: one seed with --seed S, several with --seeds S ...")
     for seed in ([args.seed] if args.seed is not None else []) + (args.seeds or []):
@@ -85,17 +76,11 @@ def _check_numbers(args: argparse.Namespace) -> None:
         raise UsageError(f"--seeds repeats a seed: {' '.join(map(str, args.seeds))}")
 
 
-def _check_new_out(out: Path, flag: str = "--out") -> None:
-    """A new run goes into a new or empty directory, never over earlier results."""
-    for parent in out.parents:
-        if parent.exists() and not parent.is_dir():
-            raise UsageError(f"{flag} {out}: {parent} is a file, not a directory")
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"{flag} {out} exists and is not a directory")
-    if out.is_dir() and any(out.iterdir()):
-        if _is_run_dir(out) or _is_seeds_dir(out):
-            raise UsageError(f"{flag} {out} is an existing run directory; continue it with --resume {out}")
-        raise UsageError(f"{flag} {out} exists and is not a run directory (nor empty)")
+def _occupied(out: Path) -> str:
+    """Why a new run does not go into the non-empty directory ``out``."""
+    if _is_run_dir(out) or _is_seeds_dir(out):
+        return f"is an existing run directory; continue it with --resume {out}"
+    return "exists and is not a run directory (nor empty)"
 
 
 def _given(args: argparse.Namespace, name: str) -> Any:
@@ -105,7 +90,7 @@ def _given(args: argparse.Namespace, name: str) -> Any:
 
 def plan_from_args(args: argparse.Namespace) -> Plan | SeedsPlan:
     """Validate everything and decide what to do; raises UsageError, writes nothing."""
-    _check_numbers(args)
+    _check_seeds(args)
     plan = _plan_resume(args) if args.resume else _plan_new(args)
     runs = plan.runs if isinstance(plan, SeedsPlan) else [plan]
     if not all(run.finished for run in runs):
@@ -172,11 +157,11 @@ def _plan_new(args: argparse.Namespace) -> Plan | SeedsPlan:
     if args.seeds is None:
         seed = _given(args, "seed")
         out = Path(args.out) if args.out else Path("runs") / f"{env_name}-{method}-seed{seed}-{stamp}"
-        _check_new_out(out)
+        new_output_dir(out, occupied=_occupied)
         return run_plan(seed, out)
     names = "-".join(map(str, args.seeds))
     out = Path(args.out) if args.out else Path("runs") / f"{env_name}-{method}-seeds{names}-{stamp}"
-    _check_new_out(out)
+    new_output_dir(out, occupied=_occupied)
     return SeedsPlan(out, [run_plan(s, out / f"seed{s}", list(args.seeds)) for s in args.seeds])
 
 
