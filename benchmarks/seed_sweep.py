@@ -27,7 +27,7 @@ import envs
 from domcur_jax import compilation_cache
 from domcur_jax.train import make_collect, make_train
 from experiments.configs import presets
-from experiments.run_files import batched, seed_keys, seed_slice
+from experiments.train.seeds import batched, seed_keys, seed_slice
 from experiments.summaries import SUMMARIES
 
 

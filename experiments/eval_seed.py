@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Any, Mapping
 
-from experiments.collector_registry import Collect
+from experiments.collectors import Collect
 from experiments.eval_settings import TRAIN_FRACTION, Protocol
 
 # Per collector, one value per seed, in results.json's order.

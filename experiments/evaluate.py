@@ -87,22 +87,17 @@ import time
 from pathlib import Path
 from typing import Any
 
-from experiments import collector_registry as registry
+from experiments import collectors as registry
 from experiments import tables
 from experiments.cli import ArgumentParser, UsageError, new_output_dir, positive_int, run_main
 from experiments.eval_settings import (
     PAPER_ENV_NAMES, PREDICTION_AFTER, TRAIN_FRACTION, XI_ERROR_AFTER, EvalSettings, Protocol, default_settings,
     make_protocol, scene_settings,
 )
-from experiments import runs_io
-from experiments.runs_io import PolicyRun, load_policy, read_run
-
-# Re-exported: callers (tests, older scripts) import it from here; it lives in runs_io.
-train_config_from_record = runs_io.train_config_from_record
+from experiments.policy_training import LearnedCollector, planned, train_policies, training_plan
+from experiments.run_dir import load_policy, read_run
 
 REFERENCE = registry.REFERENCE
-# (name, label) per env in table order; experiments.run's --help lists them.
-COLLECTORS: dict[str, tuple[tuple[str, str], ...]] = {env: registry.rows(env) for env in registry.REGISTRY}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -140,7 +135,7 @@ class Plan:
     settings: EvalSettings
     out: Path
     collectors: list[str]
-    policies: dict[str, PolicyRun]
+    policies: dict[str, LearnedCollector]
     env_overrides: dict
     notes: list[str]
     random_action_std: float  # of the ``random`` collectors without a sigma of their own
@@ -211,36 +206,34 @@ def _new_out(given: str | None, env_name: str, preset_name: str) -> Path:
 
 
 def _policies(args: argparse.Namespace, env_name: str, preset: Any, collectors: list[str], out: Path,
-              env_overrides: dict, notes: list[str]) -> dict[str, PolicyRun]:
+              env_overrides: dict, notes: list[str]) -> dict[str, LearnedCollector]:
     """The learned collectors: from --runs (checked and restored), the others planned for training here."""
     from domcur_jax.checkpoint import CheckpointError
-    from experiments.policy_training import training_plan
 
     needed = [m for m in registry.policy_methods(env_name) if m in collectors]
-    policies: dict[str, PolicyRun] = {}
+    policies: dict[str, LearnedCollector] = {}
     for raw in args.runs or []:
-        policy = read_run(Path(raw), env_name, env_overrides, registry.policy_methods(env_name))
-        if policy.method in policies:
-            raise UsageError(f"--runs: two runs of method {policy.method!r} ({policies[policy.method].path}, {raw})")
-        if policy.method in needed:
-            policies[policy.method] = policy
+        run = read_run(Path(raw), env_name, env_overrides, registry.policy_methods(env_name))
+        if run.method in policies:
+            raise UsageError(f"--runs: two runs of method {run.method!r} ({policies[run.method].run.path}, {raw})")
+        if run.method in needed:
+            policies[run.method] = LearnedCollector(run)
         else:
-            notes.append(f"--runs {raw} ({policy.method}) is not among the chosen collectors; ignored")
+            notes.append(f"--runs {raw} ({run.method}) is not among the chosen collectors; ignored")
     for method in needed:
         if method in policies:
             continue
         run_plan = training_plan(env_name, method, preset, out / "runs" / f"{env_name}-{method}",
                                  iterations=args.train_iterations, num_envs=args.train_num_envs)
-        policies[method] = PolicyRun(method=method, path=run_plan.out, config=run_plan.train_config,
-                                     trained_here=True, run_plan=run_plan)
+        policies[method] = planned(run_plan)
         notes.append(f"{method}: no --runs given, trains it here ({run_plan.iterations} iterations, "
                      f"preset {preset.name}) into {run_plan.out}")
     for policy in policies.values():
         if not policy.trained_here:
             try:
-                load_policy(policy, env_name, env_overrides)
+                load_policy(policy.run, env_name, env_overrides)
             except CheckpointError as error:
-                raise UsageError(f"--runs {policy.path}: {error}") from None
+                raise UsageError(f"--runs {policy.run.path}: {error}") from None
     return policies
 
 
@@ -285,7 +278,6 @@ def execute(plan: Plan) -> dict:
     import envs
     from domcur_jax import compilation_cache
     from experiments.eval_seed import METRICS, PHASES, evaluate_seed, tasks_per_seed
-    from experiments.policy_training import train_policies
 
     compilation_cache.enable()
     s = plan.settings
@@ -302,7 +294,8 @@ def execute(plan: Plan) -> dict:
     env = envs.make(plan.env_name, **plan.env_overrides, episode_length=s.episode_length)
     protocol = make_protocol(plan.env_name, plan.collectors, REFERENCE[plan.env_name], s)
     labels = {n: registry.label(plan.env_name, n) for n in plan.collectors}
-    sources = registry.Sources(policies=plan.policies, random_action_std=plan.random_action_std)
+    sources = registry.Sources(policies={m: p.run for m, p in plan.policies.items()},
+                               random_action_std=plan.random_action_std)
     collect = {n: registry.REGISTRY[plan.env_name][n].build(sources) for n in plan.collectors}
     per: dict[str, dict[str, list]] = {n: {m: [] for m in METRICS} for n in plan.collectors}
     with tqdm(total=s.seeds * tasks_per_seed(protocol), desc="evaluate", dynamic_ncols=True) as bar:
@@ -383,8 +376,8 @@ def write_outputs(plan: Plan, protocol: Protocol, labels: dict[str, str], per: d
         "next_state_error_after_samples": pred_after, "reference": reference,
         "next_state_dims": list(protocol.dims) if protocol.dims else None, "bayes_ns": bayes_ns,
         "collectors": names, "labels": labels,
-        "policies": {m: {"run": str(p.path), "trained_here": p.trained_here, "warm_start": p.warm_start,
-                         "iteration": int(jax.device_get(p.ts.iteration))} for m, p in plan.policies.items()},
+        "policies": {m: {"run": str(p.run.path), "trained_here": p.trained_here, "warm_start": p.warm_start,
+                         "iteration": int(jax.device_get(p.run.ts.iteration))} for m, p in plan.policies.items()},
         "notes": plan.notes,
         "table1": {n: dict(zip(("mean", "std"), tables.spread(v)), values=v,
                            **({"updates_kept": per[n]["identifier_best_step"]} if n in per else {}))

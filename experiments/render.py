@@ -3,7 +3,7 @@
     python -m experiments.render RUN_DIR [--episodes 4] [--steps N] [--out FILE.mp4|FILE.gif]
                                  [--stills K] [--width 640] [--height 480]
 
-Replays the run's evaluation (``experiments.run_eval``: the seed's fixed evaluation key, the
+Replays the run's evaluation (``experiments.train.summary``: the seed's fixed evaluation key, the
 evaluation env and collect) with the policy restored from RUN_DIR (full checkpoints, or the lean
 ``policy/`` export of ``--checkpoint-every 0``), so the episodes, their xi draws included, are
 those summary.json summarises; it says whether the replay matches summary.json. The first
@@ -27,9 +27,14 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Callable
 
 from experiments.cli import ArgumentParser, UsageError, non_negative_int, positive_int, run_main
+from experiments.run_dir import TrainedRun, load_policy, read_record, read_run
+from experiments.train.summary import evaluation_collect, evaluation_env, evaluation_key
+
+if TYPE_CHECKING:
+    from domcur_jax.collect import Rollout
 from experiments.video import FORMATS
 
 MUJOCO_ENVS = ("findbox", "fetchslide", "scene")
@@ -52,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 @dataclasses.dataclass
 class Plan:
-    run: Any  # runs_io.PolicyRun, not loaded yet
+    run: TrainedRun  # not loaded yet
     env_name: str
     env_overrides: dict
     seed: int
@@ -68,15 +73,13 @@ class Plan:
 
 def plan_from_args(args: argparse.Namespace) -> Plan:
     """Check everything (and, for a MuJoCo env, that OpenGL renders) before loading the policy."""
-    from experiments import runs_io
-
     path = Path(args.run_dir)
-    record = runs_io.read_record(path, "RUN_DIR")
+    record = read_record(path, "RUN_DIR")
     env_name, overrides = record["env"], record.get("env_overrides", {})
     _import_mujoco(check_gl=env_name in MUJOCO_ENVS)  # first: MUJOCO_GL is read at this import
-    from domcur_jax.train import METHODS
+    from domcur_jax.config import METHODS
 
-    run = runs_io.read_run(path, env_name, overrides, METHODS, flag="RUN_DIR")
+    run = read_run(path, env_name, overrides, METHODS, flag="RUN_DIR")
     eval_episodes = int(record.get("eval_episodes", 100))
     if args.episodes > eval_episodes:
         raise UsageError(f"--episodes {args.episodes}: the run evaluated {eval_episodes} episodes; "
@@ -119,18 +122,17 @@ def _import_mujoco(check_gl: bool) -> None:
     import_mjx_quietly()
 
 
-def replay(run: Any, env_name: str, env_overrides: dict, seed: int, eval_episodes: int,
-           eval_steps: int | None, record: Any = None) -> Any:
+def replay(run: TrainedRun, env_name: str, env_overrides: dict, seed: int, eval_episodes: int,
+           eval_steps: int | None, record: Callable | None = None) -> Rollout:
     """The run's evaluation rollout again (its policy restored): ``eval_episodes`` episodes of
     ``eval_steps`` steps from seed ``seed``'s evaluation key; ``record`` as in make_collect."""
     import envs
-    from experiments import run_eval, runs_io
 
     if run.ts is None:
-        runs_io.load_policy(run, env_name, env_overrides)
-    env = run_eval.evaluation_env(envs.make(env_name, **env_overrides), eval_steps)
-    collect = run_eval.evaluation_collect(env, run.config, eval_episodes, record=record)
-    return collect(run.ts, run_eval.evaluation_key(seed))
+        load_policy(run, env_name, env_overrides)
+    env = evaluation_env(envs.make(env_name, **env_overrides), eval_steps)
+    collect = evaluation_collect(env, run.config, eval_episodes, record=record)
+    return collect(run.ts, evaluation_key(seed))
 
 
 def summary_mismatches(rollout: Any, summary: dict) -> list[str]:
@@ -196,11 +198,11 @@ def execute(plan: Plan) -> dict:
     import numpy as np
 
     from domcur_jax import compilation_cache
-    from experiments import run_eval, spots_animation
+    from experiments import spots_animation
 
     compilation_cache.enable()
     mujoco_env = plan.env_name in MUJOCO_ENVS
-    env = run_eval.evaluation_env(envs.make(plan.env_name, **plan.env_overrides), plan.eval_steps)
+    env = evaluation_env(envs.make(plan.env_name, **plan.env_overrides), plan.eval_steps)
     record = None
     if mujoco_env:
         from experiments.frames import recorder

@@ -120,7 +120,9 @@ def test_tiny_run_writes_outputs_and_resumes_exactly(capsys, in_tmp):
 
 
 def test_seed_keys_are_the_single_run_keys():
-    keys = run.seed_keys([3, 0, 7])
+    from experiments.train.seeds import seed_keys
+
+    keys = seed_keys([3, 0, 7])
     for i, seed in enumerate([3, 0, 7]):
         np.testing.assert_array_equal(np.asarray(keys[i]), np.asarray(jax.random.PRNGKey(seed)))
 

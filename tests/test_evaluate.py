@@ -13,7 +13,7 @@ import pytest
 from domcur_jax.evaluation import collectors as C
 from domcur_jax.evaluation import sequence_models as sm
 from domcur_jax.evaluation.dataset import TransitionDataset
-from experiments import evaluate
+from experiments import collectors, evaluate
 
 TINY = ["--env", "spots", "--episodes", "16", "--evaluator-steps", "3", "--train-iterations", "1",
         "--train-num-envs", "8"]
@@ -30,10 +30,12 @@ def call(argv, capsys):
 
 def fake_run(path, **changes):
     """A run directory with a config.json (no checkpoint) as experiments.run writes it."""
-    from experiments import run
+    from experiments.train.cli import build_parser
+    from experiments.train.plan import plan_from_args
+    from experiments.train.start import config_record
 
-    plan = run.plan_from_args(run.build_parser().parse_args(["--env", "spots", "--out", str(path)]))
-    record = run._config_record(plan)
+    plan = plan_from_args(build_parser().parse_args(["--env", "spots", "--out", str(path)]))
+    record = config_record(plan)
     record.update(changes)
     path.mkdir(parents=True)
     (path / "config.json").write_text(json.dumps(record))
@@ -95,17 +97,18 @@ def test_paper_preset_trains_paper_policies_and_sizes_the_evaluation_like_auto(t
     args = evaluate.build_parser().parse_args(["--env", "spots", "--preset", "paper", "--out", str(tmp_path / "e")])
     plan = evaluate.plan_from_args(args)
     assert plan.preset_name == "paper" and plan.settings == default_settings("spots", presets.backend_size())
-    trained = plan.policies["domain_curiosity"].config
+    trained = plan.policies["domain_curiosity"].run.config
     assert trained == dataclasses.replace(presets.get("spots", "paper").train, method="domain_curiosity")
     assert not (tmp_path / "e").exists()  # planning writes nothing
 
 
 def test_train_config_round_trips_through_config_json():
     from experiments.configs import presets
+    from experiments.run_dir import train_config_from_record
 
     config = dataclasses.replace(presets.get("findbox", "gpu").train, method="curiosity")
     record = json.loads(json.dumps(dataclasses.asdict(config)))
-    assert evaluate.train_config_from_record(record) == config
+    assert train_config_from_record(record) == config
 
 
 # --- sequence_models give the same on both layouts of the same transitions -------------
@@ -154,7 +157,7 @@ def evaluated(tmp_path_factory):
 
 def test_end_to_end_spots_writes_tables_figures_and_results(evaluated):
     out = evaluated
-    names = [n for n, _ in evaluate.COLLECTORS["spots"]]
+    names = collectors.names("spots")
     for name in ["table1_xi_error.md", "table1_xi_error.csv", "table2_next_state.md", "table2_next_state.csv",
                  "bayes_loglik.png", "bayes_loglik.csv", "xi_error_vs_t.png", "next_state_error_vs_t.png",
                  "results.json"] + [f"trajectories_{n}.png" for n in names]:

@@ -12,7 +12,10 @@ import numpy as np
 import pytest
 
 from experiments import gl_backend, render, run
-from experiments.runs_io import read_run
+from experiments.run_dir import read_run
+from experiments.train.cli import build_parser
+from experiments.train.plan import plan_from_args
+from experiments.train.start import config_record
 
 REPO = Path(__file__).resolve().parents[1]
 # The subprocesses (fresh ones: mujoco reads MUJOCO_GL at import) exec at once; JAX's warning
@@ -48,10 +51,10 @@ def findbox_run(tmp_path_factory):
     import envs
 
     out = tmp_path_factory.mktemp("findbox") / "run"
-    plan = run.plan_from_args(run.build_parser().parse_args(
+    plan = plan_from_args(build_parser().parse_args(
         ["--env", "findbox", "--num-envs", "2", "--eval-episodes", "2", "--eval-steps", "4", "--out", str(out)]))
     out.mkdir(parents=True)
-    (out / "config.json").write_text(json.dumps(run._config_record(plan)))
+    (out / "config.json").write_text(json.dumps(config_record(plan)))
     init_fn, _ = make_train(envs.make("findbox", **plan.env_overrides), plan.train_config, buffer_episodes=2)
     checkpoint.save_policy(out / "policy", init_fn(jax.random.PRNGKey(plan.seed)))
     return out

@@ -40,7 +40,7 @@ def iterations(directory: Path) -> list[int]:
 def final_state(directory: Path):
     from domcur_jax import checkpoint
     from domcur_jax.train import make_train
-    from experiments.evaluate import train_config_from_record
+    from experiments.run_dir import train_config_from_record
     import envs
 
     config = train_config_from_record(json.loads((directory / "config.json").read_text())["train"])

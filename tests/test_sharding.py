@@ -131,7 +131,7 @@ def test_two_device_run_really_splits_the_work(two_device_step):
 def _states(directory: Path, seeds: list[int]) -> list:
     from domcur_jax import checkpoint
     from domcur_jax.train import make_train
-    from experiments.runs_io import train_config_from_record
+    from experiments.run_dir import train_config_from_record
     import envs
 
     states = []

@@ -1,6 +1,6 @@
-"""Deciding what experiments.run does, before anything is written: a new run or several
-seeds (``Plan``, ``SeedsPlan``) from the command line, or the recorded plan of a run to
-resume; every bad input is a ``UsageError`` (one line, exit code 2)."""
+"""Deciding what ``experiments.run`` does, before anything is written: a new run or several
+seeds trained together (``RunPlan``, ``SeedGroupPlan``) from the command line, or the
+recorded plan of a run to resume; every bad input is a ``UsageError`` (one line, exit code 2)."""
 from __future__ import annotations
 
 import argparse
@@ -8,15 +8,14 @@ import dataclasses
 import json
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from experiments.cli import UsageError, new_output_dir
+from experiments.run_dir import CONFIG_FILE, SEEDS_FILE, is_run_dir, is_seeds_dir, train_config_from_record
 
-# The one figure per env that says whether the exploration worked (aggregated over seeds).
-KEY_FIGURES = {"spots": "all_spots_fraction", "findbox": "box_touched_fraction",
-               "fetchslide": "puck_moved_fraction"}
-SEEDS_FILE = "seeds.json"  # marks a directory of per-seed runs trained together
-
+if TYPE_CHECKING:
+    from domcur_jax.config import TrainConfig
+    from experiments.configs.presets import Preset
 
 # Defaults of the flags that config.json records; None in the parser, so that --resume can
 # tell a flag given from one left out.
@@ -25,7 +24,7 @@ DEFAULTS = {"method": "domain_curiosity", "preset": "auto", "seed": 0, "eval_epi
 
 
 @dataclasses.dataclass
-class Plan:
+class RunPlan:
     """One run directory: one seed's training, checkpoints and evaluation."""
 
     env_name: str
@@ -39,7 +38,7 @@ class Plan:
     checkpoint_every: int  # 0: no full checkpoints, only the final policy export
     out: Path
     resume: bool
-    train_config: Any
+    train_config: TrainConfig
     env_overrides: dict = dataclasses.field(default_factory=dict)
     seed_group: list[int] | None = None  # the seeds it was trained with, under one vmap
     finished: bool = False  # resumed with nothing left to do: trained and evaluated
@@ -47,23 +46,34 @@ class Plan:
 
 
 @dataclasses.dataclass
-class SeedsPlan:
+class SeedGroupPlan:
     """Several seeds' runs, trained as one vmapped train_step; ``runs[i].out`` lie in ``out``."""
 
     out: Path
-    runs: list[Plan]
+    runs: list[RunPlan]
 
     @property
     def seeds(self) -> list[int]:
         return [run.seed for run in self.runs]
 
 
-def _is_run_dir(path: Path) -> bool:
-    return (path / "config.json").is_file()
+def runs_of(plan: RunPlan | SeedGroupPlan) -> list[RunPlan]:
+    """The run directories a plan trains: its seeds', or the one."""
+    return plan.runs if isinstance(plan, SeedGroupPlan) else [plan]
 
 
-def _is_seeds_dir(path: Path) -> bool:
-    return (path / SEEDS_FILE).is_file()
+def new_run_plan(env_name: str, preset: Preset, train_config: TrainConfig, seed: int, out: Path,
+                 iterations: int | None = None, eval_episodes: int = DEFAULTS["eval_episodes"],
+                 eval_steps: int | None = None, checkpoint_every: int = DEFAULTS["checkpoint_every"],
+                 seed_group: list[int] | None = None) -> RunPlan:
+    """A new run of ``train_config`` (its method, the preset's TrainConfig resized) into ``out``;
+    ``iterations`` None: the preset's."""
+    return RunPlan(
+        env_name=env_name, preset_name=preset.name, description=preset.description, method=train_config.method,
+        seed=seed, iterations=iterations or preset.iterations, eval_episodes=eval_episodes, eval_steps=eval_steps,
+        checkpoint_every=checkpoint_every, out=out, resume=False, train_config=train_config,
+        env_overrides=dict(preset.env_overrides), seed_group=seed_group,
+    )
 
 
 def _check_seeds(args: argparse.Namespace) -> None:
@@ -78,7 +88,7 @@ def _check_seeds(args: argparse.Namespace) -> None:
 
 def _occupied(out: Path) -> str:
     """Why a new run does not go into the non-empty directory ``out``."""
-    if _is_run_dir(out) or _is_seeds_dir(out):
+    if is_run_dir(out) or is_seeds_dir(out):
         return f"is an existing run directory; continue it with --resume {out}"
     return "exists and is not a run directory (nor empty)"
 
@@ -88,11 +98,11 @@ def _given(args: argparse.Namespace, name: str) -> Any:
     return DEFAULTS.get(name) if value is None else value
 
 
-def plan_from_args(args: argparse.Namespace) -> Plan | SeedsPlan:
+def plan_from_args(args: argparse.Namespace) -> RunPlan | SeedGroupPlan:
     """Validate everything and decide what to do; raises UsageError, writes nothing."""
     _check_seeds(args)
     plan = _plan_resume(args) if args.resume else _plan_new(args)
-    runs = plan.runs if isinstance(plan, SeedsPlan) else [plan]
+    runs = runs_of(plan)
     if not all(run.finished for run in runs):
         devices = _devices(args.devices, runs[0].train_config.num_envs)
         for run in runs:
@@ -122,9 +132,9 @@ def _devices(requested: int | None, num_envs: int) -> int:
     return count
 
 
-def _plan_new(args: argparse.Namespace) -> Plan | SeedsPlan:
+def _plan_new(args: argparse.Namespace) -> RunPlan | SeedGroupPlan:
     import envs
-    from domcur_jax.train import METHODS, TrainConfig
+    from domcur_jax.config import METHODS, TrainConfig
     from experiments.configs import scene as scene_presets
 
     if not args.env:
@@ -143,14 +153,10 @@ def _plan_new(args: argparse.Namespace) -> Plan | SeedsPlan:
     assert isinstance(train_config, TrainConfig)
     stamp = time.strftime("%Y%m%d-%H%M%S")
 
-    def run_plan(seed: int, out: Path, seed_group: list[int] | None = None) -> Plan:
-        return Plan(
-            env_name=env_name, preset_name=preset.name, description=preset.description, method=method,
-            seed=seed, iterations=args.iterations or preset.iterations,
-            eval_episodes=_given(args, "eval_episodes"), eval_steps=args.eval_steps,
-            checkpoint_every=_given(args, "checkpoint_every"), out=out, resume=False,
-            train_config=train_config, env_overrides=dict(preset.env_overrides), seed_group=seed_group,
-        )
+    def run_plan(seed: int, out: Path, seed_group: list[int] | None = None) -> RunPlan:
+        return new_run_plan(env_name, preset, train_config, seed, out, iterations=args.iterations,
+                            eval_episodes=_given(args, "eval_episodes"), eval_steps=args.eval_steps,
+                            checkpoint_every=_given(args, "checkpoint_every"), seed_group=seed_group)
 
     if args.out is None and _hosts() > 1:  # the default name has the time, which differs between hosts
         raise UsageError("a multi-host run needs --out: one run directory that every host sees")
@@ -162,7 +168,7 @@ def _plan_new(args: argparse.Namespace) -> Plan | SeedsPlan:
     names = "-".join(map(str, args.seeds))
     out = Path(args.out) if args.out else Path("runs") / f"{env_name}-{method}-seeds{names}-{stamp}"
     new_output_dir(out, occupied=_occupied)
-    return SeedsPlan(out, [run_plan(s, out / f"seed{s}", list(args.seeds)) for s in args.seeds])
+    return SeedGroupPlan(out, [run_plan(s, out / f"seed{s}", list(args.seeds)) for s in args.seeds])
 
 
 def _read_json(path: Path, what: str) -> dict:
@@ -175,15 +181,14 @@ def _read_json(path: Path, what: str) -> dict:
     return record
 
 
-def _saved_run(out: Path) -> Plan:
+def _saved_run(out: Path) -> RunPlan:
     """The plan recorded in a run directory's config.json, to continue it."""
     from experiments.configs import scene as scene_presets
-    from experiments.runs_io import train_config_from_record
 
-    saved = _read_json(out / "config.json", "config.json")
+    saved = _read_json(out / CONFIG_FILE, CONFIG_FILE)
     try:
         preset = scene_presets.preset_for(saved["env"], saved["preset"], saved.get("env_overrides", {}).get("scene"))
-        return Plan(
+        return RunPlan(
             env_name=saved["env"], preset_name=preset.name, description=preset.description,
             method=saved["method"], seed=int(saved["seed"]), iterations=int(saved["iterations"]),
             # runs recorded before these settings were: the defaults they ran with
@@ -198,7 +203,7 @@ def _saved_run(out: Path) -> Plan:
                          f"version ({type(error).__name__}: {error})") from None
 
 
-def _check_resume_flags(args: argparse.Namespace, runs: list[Plan], is_batch: bool) -> None:
+def _check_resume_flags(args: argparse.Namespace, runs: list[RunPlan], is_batch: bool) -> None:
     """Flags that would change a recorded setting are refused: a resumed run is the same run."""
     from experiments.configs import scene as scene_presets
 
@@ -232,7 +237,7 @@ def _check_resume_flags(args: argparse.Namespace, runs: list[Plan], is_batch: bo
                          f"{run.iterations}; a resume can only extend a run")
 
 
-def _is_finished(run: Plan) -> bool:
+def _is_finished(run: RunPlan) -> bool:
     """Trained to ``run.iterations`` and evaluated: summary.json says so."""
     path = run.out / "summary.json"
     try:
@@ -241,19 +246,19 @@ def _is_finished(run: Plan) -> bool:
         return False
 
 
-def _plan_resume(args: argparse.Namespace) -> Plan | SeedsPlan:
+def _plan_resume(args: argparse.Namespace) -> RunPlan | SeedGroupPlan:
     from domcur_jax import checkpoint
 
     if args.out:
         raise UsageError("--resume DIR continues DIR; do not combine it with --out")
     out = Path(args.resume)
-    is_batch = _is_seeds_dir(out)
+    is_batch = is_seeds_dir(out)
     if is_batch:
         seeds = _read_json(out / SEEDS_FILE, SEEDS_FILE).get("seeds")
         if not isinstance(seeds, list) or not seeds:
             raise UsageError(f"--resume: {out / SEEDS_FILE} lists no seeds")
         runs = [_saved_run(out / f"seed{s}") for s in seeds]
-    elif _is_run_dir(out):
+    elif is_run_dir(out):
         runs = [_saved_run(out)]
     else:
         raise UsageError(f"--resume {out}: not a run directory (no config.json)")
@@ -265,4 +270,4 @@ def _plan_resume(args: argparse.Namespace) -> Plan | SeedsPlan:
             why = "it was run with --checkpoint-every 0" if run.checkpoint_every == 0 else "none was written"
             raise UsageError(f"--resume {out}: no full checkpoint in {run.out / 'checkpoints'} ({why}); "
                              "it cannot be continued")
-    return SeedsPlan(out, runs) if is_batch else runs[0]
+    return SeedGroupPlan(out, runs) if is_batch else runs[0]

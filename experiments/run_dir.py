@@ -1,40 +1,55 @@
-"""Reading ``experiments.run`` directories: the TrainConfig they record and the policy they hold.
+"""Reading an ``experiments.run`` directory: the TrainConfig its config.json records and the
+policy its checkpoints hold.
 
-``read_run`` checks a directory without loading anything (bad input becomes one UsageError);
-``load_policy`` restores its latest TrainState.
+A run directory has a config.json; a directory of several seeds' runs trained together has
+a seeds.json and one run directory per seed (``seed<s>``). ``read_run`` checks a directory
+without loading anything (bad input becomes one UsageError); ``load_policy`` restores its
+latest TrainState.
 """
 from __future__ import annotations
 
 import dataclasses
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from experiments.cli import UsageError
 
+if TYPE_CHECKING:
+    from domcur_jax.config import TrainConfig
+    from domcur_jax.train import TrainState
+
+CONFIG_FILE = "config.json"
+SEEDS_FILE = "seeds.json"  # marks a directory of per-seed runs trained together
+
+
+def is_run_dir(path: Path) -> bool:
+    return (path / CONFIG_FILE).is_file()
+
+
+def is_seeds_dir(path: Path) -> bool:
+    return (path / SEEDS_FILE).is_file()
+
 
 @dataclasses.dataclass
-class PolicyRun:
-    """One learned collector: where its run lives and, once restored, its TrainState."""
+class TrainedRun:
+    """One run directory's policy: where it lives, what it trained, and, once restored, its state."""
 
     method: str
     path: Path
-    config: Any = None  # TrainConfig
-    ts: Any = None  # TrainState, once loaded
-    trained_here: bool = False
-    run_plan: Any = None  # experiments.run.Plan for policies to train
-    warm_start: str | None = None  # whose model-only warm-up a policy trained here continued
+    config: TrainConfig
     record: dict | None = None  # the run's config.json, once read
+    ts: TrainState | None = None  # once loaded (load_policy)
 
 
 def _json_normal(x: Any) -> Any:
     return json.loads(json.dumps(x))
 
 
-def train_config_from_record(record: dict):
+def train_config_from_record(record: dict) -> TrainConfig:
     """Rebuild the TrainConfig that experiments.run saved (``config.json["train"]``)."""
+    from domcur_jax.config import ModelConfig, TrainConfig
     from domcur_jax.ppo import PPOConfig
-    from domcur_jax.train import ModelConfig, TrainConfig
 
     tuples = lambda d: {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}  # noqa: E731
     record = dict(record)
@@ -46,9 +61,9 @@ def train_config_from_record(record: dict):
 def read_record(path: Path, flag: str = "--runs") -> dict:
     """A run directory's config.json (with at least env and method); bad input is a UsageError
     whose message starts with ``flag path``."""
-    config_path = path / "config.json"
+    config_path = path / CONFIG_FILE
     if not config_path.is_file():
-        if (path / "seeds.json").is_file():
+        if is_seeds_dir(path):
             raise UsageError(f"{flag} {path} holds several seeds' runs; give one of them, e.g. {path / 'seed0'}")
         raise UsageError(f"{flag} {path}: not a run directory (no config.json)")
     try:
@@ -60,9 +75,9 @@ def read_record(path: Path, flag: str = "--runs") -> dict:
 
 
 def read_run(path: Path, env_name: str, env_overrides: dict, allowed_methods: tuple[str, ...],
-             flag: str = "--runs") -> PolicyRun:
+             flag: str = "--runs") -> TrainedRun:
     """Check a run directory (config.json, env, method, env set-up, a checkpoint); load nothing.
-    ``PolicyRun.record`` is its config.json."""
+    ``TrainedRun.record`` is its config.json."""
     from domcur_jax import checkpoint
 
     saved = read_record(path, flag)
@@ -82,11 +97,11 @@ def read_run(path: Path, env_name: str, env_overrides: dict, allowed_methods: tu
         raise UsageError(f"{flag} {path}: config.json's train section does not fit this version ({error})") from None
     if checkpoint.trained_state_dir(path) is None:
         raise UsageError(f"{flag} {path}: no checkpoint in {path / 'checkpoints'} (nor a policy export in {path / 'policy'})")
-    return PolicyRun(method=method, path=path, config=config, record=saved)
+    return TrainedRun(method=method, path=path, config=config, record=saved)
 
 
-def load_policy(run: PolicyRun, env_name: str, env_overrides: dict) -> PolicyRun:
-    """Restore the run's latest TrainState (raises domcur_jax.checkpoint.CheckpointError)."""
+def load_policy(run: TrainedRun, env_name: str, env_overrides: dict) -> TrainedRun:
+    """Restore the run's latest TrainState into ``run.ts`` (raises domcur_jax.checkpoint.CheckpointError)."""
     import jax
 
     import envs

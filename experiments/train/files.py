@@ -1,68 +1,15 @@
-"""The pieces of experiments.run that do not parse or plan: seeds trained as one vmapped
-train_step (``Trainer``), and one run directory's files while it trains (``RunFiles``:
-metrics.jsonl, TensorBoard, checkpoints, the policy export)."""
+"""One run directory's files while it trains (``RunFiles``: metrics.jsonl, TensorBoard,
+checkpoints, the policy export), and reading or setting aside what an earlier segment wrote."""
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Sequence
+from typing import TYPE_CHECKING, Sequence
+
+from experiments.train.plan import RunPlan
 
 if TYPE_CHECKING:
-    from experiments.run import Plan
-
-
-# --- seeds: one run or a vmapped batch of runs ------------------------------------------------
-
-
-def seed_keys(seeds: Sequence[int]):
-    """(len(seeds), 2) keys; row i is ``jax.random.PRNGKey(seeds[i])``, the key of ``--seed s``."""
-    import jax
-    import jax.numpy as jnp
-
-    return jax.vmap(jax.random.PRNGKey)(jnp.asarray(list(seeds)))
-
-
-def batched(init_fn: Callable, train_step: Callable) -> tuple[Callable, Callable]:
-    """``init(keys)`` and ``step(ts)`` over a leading seed axis: one compile for all seeds;
-    the step donates its input state, as make_train's does."""
-    import jax
-
-    return jax.jit(jax.vmap(init_fn)), jax.jit(jax.vmap(train_step), donate_argnums=0)
-
-
-def seed_slice(tree: Any, i: int) -> Any:
-    """Seed ``i``'s part of a batched pytree (state, metrics or rollout)."""
-    import jax
-
-    return jax.tree.map(lambda x: x[i], tree)
-
-
-@dataclasses.dataclass(frozen=True)
-class Trainer:
-    """How the training loop sees its runs: one plain train_step, or a vmapped batch of seeds."""
-
-    init: Callable  # keys (K, 2) -> state (batched: leading K axis)
-    step: Callable  # state -> (state, metrics)
-    is_batch: bool
-
-    @classmethod
-    def build(cls, init_fn: Callable, train_step: Callable, is_batch: bool) -> "Trainer":
-        if is_batch:
-            return cls(*batched(init_fn, train_step), True)
-        return cls(lambda keys: init_fn(keys[0]), train_step, False)
-
-    def split(self, tree: Any, count: int) -> list:
-        return [seed_slice(tree, i) for i in range(count)] if self.is_batch else [tree]
-
-    def join(self, trees: list) -> Any:
-        import jax
-        import jax.numpy as jnp
-
-        return jax.tree.map(lambda *xs: jnp.stack(xs), *trees) if self.is_batch else trees[0]
-
-
-# --- one run directory's files -----------------------------------------------------------------
+    from domcur_jax.train import TrainState
 
 
 def write_atomically(path: Path, text: str) -> None:
@@ -129,7 +76,7 @@ class RunFiles:
     In a multi-host run only the primary process writes logs; every process saves the
     checkpoints (orbax writes each process's shards)."""
 
-    def __init__(self, plan: Plan, steps_per_iteration: int, start: int):
+    def __init__(self, plan: RunPlan, steps_per_iteration: int, start: int):
         from tensorboardX import SummaryWriter
 
         from domcur_jax.distributed import is_primary
@@ -167,12 +114,12 @@ class RunFiles:
         for key, value in metrics.items():
             self.writer.add_scalar(f"train/{key}", value, iteration)
 
-    def periodic_checkpoint(self, ts: Any, iteration: int) -> None:
+    def periodic_checkpoint(self, ts: TrainState, iteration: int) -> None:
         every = self.plan.checkpoint_every
         if every and iteration % every == 0:
             self.save(ts)
 
-    def save(self, ts: Any) -> None:
+    def save(self, ts: TrainState) -> None:
         from domcur_jax import checkpoint
 
         if self.plan.checkpoint_every:
@@ -180,7 +127,7 @@ class RunFiles:
         if self.writer is not None:
             self.writer.flush()
 
-    def finish(self, ts: Any) -> None:
+    def finish(self, ts: TrainState) -> None:
         """The final full checkpoint (unless --checkpoint-every 0) and the policy export."""
         from domcur_jax import checkpoint
 

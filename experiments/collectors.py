@@ -1,13 +1,17 @@
 """The evaluation's collectors per env: a registry from name to a label and a builder.
 
-Each entry's ``build(sources)`` returns ``collect(env, num_episodes, key) -> (data, info)``
+``experiments.evaluate`` runs them; ``experiments.run --help`` lists them. Each entry's
+``build(sources)`` returns ``collect(env, num_episodes, key) -> (data, info)``
 (``domcur_jax.evaluation.collectors``; info is the per-step record, (N, T) each). Entries are
 kept in the paper's row order. ``register`` adds one, e.g. a new baseline.
 """
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Mapping
+from typing import TYPE_CHECKING, Any, Callable, Mapping
+
+if TYPE_CHECKING:
+    from experiments.run_dir import TrainedRun
 
 # The learned collectors, in the order they are trained (curiosity reuses domain curiosity's warm-up).
 POLICY_METHODS = ("domain_curiosity", "curiosity", "task")
@@ -20,7 +24,7 @@ Collect = Callable[[Any, int, Any], tuple[Any, dict]]
 class Sources:
     """What builders may draw on: the restored policies and the preset's random-action std."""
 
-    policies: Mapping[str, Any]  # method -> runs_io.PolicyRun with config and ts
+    policies: Mapping[str, TrainedRun]  # method -> a restored policy (config and ts)
     random_action_std: float
 
 
