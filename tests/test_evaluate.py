@@ -13,7 +13,9 @@ import pytest
 from domcur_jax.evaluation import collectors as C
 from domcur_jax.evaluation import sequence_models as sm
 from domcur_jax.evaluation.dataset import TransitionDataset
-from experiments import collectors, evaluate
+from experiments import collectors
+from experiments.evaluate import cli as evaluate
+from experiments.evaluate.plan import plan_from_args
 
 TINY = ["--env", "spots", "--episodes", "16", "--evaluator-steps", "3", "--train-iterations", "1",
         "--train-num-envs", "8"]
@@ -92,10 +94,10 @@ def test_bad_run_directories_are_refused(capsys, tmp_path, monkeypatch):
 
 def test_paper_preset_trains_paper_policies_and_sizes_the_evaluation_like_auto(tmp_path):
     from experiments.configs import presets
-    from experiments.eval_settings import default_settings
+    from experiments.evaluate.settings import default_settings
 
     args = evaluate.build_parser().parse_args(["--env", "spots", "--preset", "paper", "--out", str(tmp_path / "e")])
-    plan = evaluate.plan_from_args(args)
+    plan = plan_from_args(args)
     assert plan.preset_name == "paper" and plan.settings == default_settings("spots", presets.backend_size())
     trained = plan.policies["domain_curiosity"].run.config
     assert trained == dataclasses.replace(presets.get("spots", "paper").train, method="domain_curiosity")

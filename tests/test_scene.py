@@ -294,7 +294,8 @@ def test_bad_unknowns_are_one_line_and_exit_2(field, name, elements, low, high, 
     ("mjcf = [", "is not valid TOML"),
 ])
 def test_bad_scene_files_are_one_line_and_exit_2(toml, expected, tmp_path, monkeypatch, capsys):
-    from experiments import evaluate, run
+    from experiments import run
+    from experiments.evaluate import cli as evaluate
 
     scene = write_scene(tmp_path, toml)
     work = tmp_path / "work"

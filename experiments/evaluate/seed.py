@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from experiments.collectors import Collect
-from experiments.eval_settings import TRAIN_FRACTION, Protocol
+from experiments.evaluate.settings import TRAIN_FRACTION, Protocol
 
 # Per collector, one value per seed, in results.json's order.
 METRICS = ("xi_error_after", "mean_guess_error", "xi_error_vs_t", "next_state_error_after",

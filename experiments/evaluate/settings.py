@@ -1,11 +1,17 @@
 """Sizes of an evaluation (``EvalSettings``, per env and preset) and what it measures (``Protocol``).
 
-Why the defaults are what they are: the docstring of ``experiments.evaluate``; what they cost
-and give: benchmarks/RESULTS.md, "The paper's evaluation on spots".
+The cpu preset fits ``--env spots`` into 30 minutes on 2 CPU cores, its two policies trained
+included: 500-step episodes (the Bayes figure needs n = 500), of which the sequence models see
+the first 100 transitions (the tables need 50; an LSTM update costs ~T). The gpu preset has
+more episodes and larger batches; the LSTMs are sequential in T, so a GPU mostly buys the
+batch. fetchslide and findbox are smoke-sized on the cpu preset: use a GPU for their tables.
+What the sizes cost and give: benchmarks/RESULTS.md, "The paper's evaluation on spots".
 """
 from __future__ import annotations
 
 import dataclasses
+
+from experiments.cli import UsageError
 
 TRAIN_FRACTION = 0.8  # of each collector's episodes train the models; the rest are held out
 PREDICTION_AFTER = 50  # observed samples before the Table II next-state error
@@ -57,7 +63,6 @@ def scene_settings(scene: str, preset: str, episode_length: int) -> EvalSettings
     """Sizes for a scene env: a generic base (episodes of the scene's length, the sequence
     models on the first 100 transitions) with the scene file's [evaluate.<preset>] applied.
     Raises UsageError for fields EvalSettings does not have."""
-    from experiments.cli import UsageError
     from experiments.configs import scene as scene_presets
 
     if preset == "gpu":

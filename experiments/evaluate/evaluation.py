@@ -1,0 +1,134 @@
+"""One evaluation end to end: the policies trained here, every seed, then Tables I/II (and
+the Bayes table), the figures and results.json."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from typing import Any
+
+from experiments import collectors as registry
+from experiments.evaluate import tables
+from experiments.evaluate.plan import EvalPlan
+from experiments.evaluate.policies import train_policies
+from experiments.evaluate.seed import METRICS, PHASES, evaluate_seed, tasks_per_seed
+from experiments.evaluate.settings import PAPER_ENV_NAMES, TRAIN_FRACTION, Protocol, make_protocol
+
+
+def execute(plan: EvalPlan) -> dict:
+    """Train the missing policies, evaluate every seed, then write the tables, figures and results.json."""
+    import jax
+    from tqdm import tqdm
+
+    import envs
+    from domcur_jax import compilation_cache
+
+    compilation_cache.enable()
+    s = plan.settings
+    print(f"[domcur-jax] evaluate env={plan.env_name} preset={plan.preset_name} seeds={s.seeds} "
+          f"episodes={s.episodes}x{s.episode_length} steps (sequence models: first {s.sequence_steps}) "
+          f"updates: identifier {s.identifier_steps}, next-state {s.next_state_steps}; backend={jax.default_backend()}")
+    for note in plan.notes:
+        print(f"[domcur-jax] note: {note}")
+    t_start = time.time()
+    plan.out.mkdir(parents=True, exist_ok=True)
+    train_policies(plan.policies.values(), plan.env_name, plan.env_overrides)
+    timings = {"policies_s": round(time.time() - t_start, 1), **dict.fromkeys(PHASES, 0.0)}
+
+    env = envs.make(plan.env_name, **plan.env_overrides, episode_length=s.episode_length)
+    protocol = make_protocol(plan.env_name, plan.collectors, registry.REFERENCE[plan.env_name], s)
+    labels = {n: registry.label(plan.env_name, n) for n in plan.collectors}
+    sources = registry.Sources(policies={m: p.run for m, p in plan.policies.items()},
+                               random_action_std=plan.random_action_std)
+    collect = {n: registry.REGISTRY[plan.env_name][n].build(sources) for n in plan.collectors}
+    per: dict[str, dict[str, list]] = {n: {m: [] for m in METRICS} for n in plan.collectors}
+    with tqdm(total=s.seeds * tasks_per_seed(protocol), desc="evaluate", dynamic_ncols=True) as bar:
+        for seed in range(s.seeds):
+            result = evaluate_seed(seed, protocol, env, collect, labels, bar, figures=plan.out if seed == 0 else None)
+            for name, record in result.per_collector.items():
+                for metric, value in record.items():
+                    per[name][metric].append(value)
+            for phase, seconds in result.seconds.items():
+                timings[phase] += seconds
+    return write_outputs(plan, protocol, labels, per, timings, t_start)
+
+
+def _curve_stats(curves) -> tuple[Any, Any]:
+    import numpy as np
+
+    c = np.asarray(curves, np.float64)
+    return c.mean(axis=0), (c.std(axis=0, ddof=1) if c.shape[0] > 1 else np.zeros(c.shape[1]))
+
+
+def write_outputs(plan: EvalPlan, protocol: Protocol, labels: dict[str, str], per: dict[str, dict[str, list]],
+                  timings: dict[str, float], t_start: float) -> dict:
+    """Tables I/II (and the Bayes table), the figures and results.json; returns the results."""
+    import jax
+    import numpy as np
+
+    from experiments import plots
+
+    s, names, reference = plan.settings, plan.collectors, protocol.reference
+    xi_after, pred_after = protocol.xi_after, protocol.pred_after
+    env_title = PAPER_ENV_NAMES[plan.env_name]
+    rows1 = [(n, labels[n], per[n]["xi_error_after"]) for n in names]
+    guess = [float(np.mean([per[n]["mean_guess_error"][k] for n in names])) for k in range(s.seeds)]
+    rows1.append(("mean_guess", "(guess the mean xi: no data)", guess))
+    table1 = tables.write_table(
+        plan.out / "table1_xi_error", f"Table I: xi prediction error after {xi_after} samples",
+        f"{env_title}", rows1, "xi_error_after", xi_after,
+        note=f"held-out episodes ({1 - TRAIN_FRACTION:.0%}); identifier trained on the first {s.sequence_steps} "
+             f"transitions of {round(TRAIN_FRACTION * s.episodes)} episodes, {s.identifier_steps} updates, keeping "
+             f"the best on a validation split",
+        kept={n: per[n]["identifier_best_step"] for n in names}, kept_of=s.identifier_steps)
+    rows2 = [(n, labels[n] + (" (reference)" if n == reference and "reference" not in labels[n] else ""),
+              per[n]["next_state_error_after"]) for n in names]
+    dims_note = "puck position and velocity" if protocol.dims else "all state dimensions"
+    table2 = tables.write_table(
+        plan.out / "table2_next_state",
+        f"Table II: next-state prediction error after observing {pred_after} samples",
+        f"{env_title}", rows2, "next_state_error_after", pred_after,
+        note=f"tested on the {labels[reference]} held-out data; squared error of Delta s in units of the reference "
+             f"data's Delta s std, mean over {dims_note}",
+        kept={n: per[n]["next_state_best_step"] for n in names}, kept_of=s.next_state_steps)
+    markdown = [table1, table2]
+    curves_xi = {labels[n]: (np.arange(1, s.sequence_steps + 1), *_curve_stats(per[n]["xi_error_vs_t"])) for n in names}
+    plots.error_curves(curves_xi, plan.out / "xi_error_vs_t.png", "transitions seen", "mean ||xi_hat - xi||",
+                       title=f"{env_title}: xi identification (held-out, mean ± std over seeds)",
+                       baseline=float(np.mean(guess)), baseline_label="guess the mean xi", mark=xi_after)
+    curves_ns = {labels[n]: (np.arange(s.sequence_steps), *_curve_stats(per[n]["next_state_error_vs_t"]))
+                 for n in names}
+    plots.error_curves(curves_ns, plan.out / "next_state_error_vs_t.png", "transitions observed",
+                       "next-state error (reference units)", logy=True, mark=pred_after,
+                       title=f"{env_title}: next-state error on the {labels[reference]} data")
+    bayes_ns = list(protocol.bayes_ns)
+    if bayes_ns:
+        curves_b = {labels[n]: (bayes_ns, *_curve_stats(per[n]["bayes_loglik"])) for n in names}
+        plots.error_curves(curves_b, plan.out / "bayes_loglik.png", "transitions n", "mean log p(xi_true | first n)",
+                           title=f"{env_title}: exact Bayes posterior (mean ± std over seeds)", logx=True)
+        markdown.append(tables.write_curve_table(
+            plan.out / "bayes_loglik.csv", "Exact Bayes posterior: mean log p(xi_true | first n transitions)",
+            [(n, labels[n], per[n]["bayes_loglik"]) for n in names], bayes_ns))
+    timings = {k: round(v, 1) for k, v in timings.items()}
+    timings["total_s"] = round(time.time() - t_start, 1)
+    results = {
+        "env": plan.env_name, "preset": plan.preset_name, "settings": dataclasses.asdict(s),
+        "train_fraction": TRAIN_FRACTION, "xi_error_after_samples": xi_after,
+        "next_state_error_after_samples": pred_after, "reference": reference,
+        "next_state_dims": list(protocol.dims) if protocol.dims else None, "bayes_ns": bayes_ns,
+        "collectors": names, "labels": labels,
+        "policies": {m: {"run": str(p.run.path), "trained_here": p.trained_here, "warm_start": p.warm_start,
+                         "iteration": int(jax.device_get(p.run.ts.iteration))} for m, p in plan.policies.items()},
+        "notes": plan.notes,
+        "table1": {n: dict(zip(("mean", "std"), tables.spread(v)), values=v,
+                           **({"updates_kept": per[n]["identifier_best_step"]} if n in per else {}))
+                   for n, _, v in rows1},
+        "table2": {n: dict(zip(("mean", "std"), tables.spread(v)), values=v,
+                           updates_kept=per[n]["next_state_best_step"]) for n, _, v in rows2},
+        "per_collector": per, "timings": timings, "scene": plan.scene,
+        "backend": jax.default_backend(), "jax_version": jax.__version__,
+    }
+    (plan.out / "results.json").write_text(json.dumps(results, indent=1))
+    print("\n" + "\n".join(markdown))
+    print(f"[domcur-jax] evaluate: {timings['total_s']:.0f} s; wrote {plan.out}")
+    return results
