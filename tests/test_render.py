@@ -11,7 +11,10 @@ import jax
 import numpy as np
 import pytest
 
-from experiments import gl_backend, render, run
+from experiments import run
+from experiments.render import cli as render
+from experiments.render import gl_backend
+from experiments.render.replay import replay, summary_mismatches
 from experiments.run_dir import read_run
 from experiments.train.cli import build_parser
 from experiments.train.plan import plan_from_args
@@ -63,7 +66,7 @@ def findbox_run(tmp_path_factory):
 def gl_problem() -> str | None:
     """Why MuJoCo cannot render here (None if it can), asked of a fresh process: mujoco reads
     MUJOCO_GL once, at its first import, and this process imported it long ago."""
-    probe = "from experiments import gl_backend\ntry:\n    gl_backend.probe()\nexcept gl_backend.NoGL as e:\n    print(e)"
+    probe = "from experiments.render import gl_backend\ntry:\n    gl_backend.probe()\nexcept gl_backend.NoGL as e:\n    print(e)"
     result = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=120)
     return result.stdout.strip() or (result.stderr.strip().splitlines() or [None])[-1]
 
@@ -83,14 +86,14 @@ def test_replay_reproduces_the_summary_xi_and_r_cur(spots_run):
     record = json.loads((spots_run / "config.json").read_text())
     summary = json.loads((spots_run / "summary.json").read_text())
     policy = read_run(spots_run, "spots", {}, METHODS)
-    rollout = render.replay(policy, "spots", {}, record["seed"], record["eval_episodes"], record["eval_steps"])
+    rollout = replay(policy, "spots", {}, record["seed"], record["eval_episodes"], record["eval_steps"])
     np.testing.assert_array_equal(np.asarray(rollout.xi[:5]), np.asarray(summary["eval_xi_first5"], np.float32))
     r_cur = float(np.mean(np.asarray(rollout.eps_pre - rollout.eps_post)))
     assert r_cur == pytest.approx(summary["eval_mean_r_cur_per_step"], rel=1e-6)
-    assert render.summary_mismatches(rollout, summary) == []
+    assert summary_mismatches(rollout, summary) == []
     # another seed's evaluation key draws other xi, and the check says so
-    other = render.replay(policy, "spots", {}, record["seed"] + 1, record["eval_episodes"], record["eval_steps"])
-    problems = render.summary_mismatches(other, summary)
+    other = replay(policy, "spots", {}, record["seed"] + 1, record["eval_episodes"], record["eval_steps"])
+    problems = summary_mismatches(other, summary)
     assert problems and problems[0].startswith("xi of the first episodes")
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments import plots  # sets the Agg backend
-from experiments.video import FORMATS, still_indices, still_paths
+from experiments.render.video import FORMATS, still_indices, still_paths
 
 
 def _writer(path: Path, fps: float):

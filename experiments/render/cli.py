@@ -3,18 +3,18 @@
     python -m experiments.render RUN_DIR [--episodes 4] [--steps N] [--out FILE.mp4|FILE.gif]
                                  [--stills K] [--width 640] [--height 480]
 
-Replays the run's evaluation (``experiments.train.summary``: the seed's fixed evaluation key, the
-evaluation env and collect) with the policy restored from RUN_DIR (full checkpoints, or the lean
-``policy/`` export of ``--checkpoint-every 0``), so the episodes, their xi draws included, are
-those summary.json summarises; it says whether the replay matches summary.json. The first
+Replays the run's evaluation (``replay``, through ``experiments.train.summary``: the seed's
+fixed evaluation key, the evaluation env and collect) with the policy restored from RUN_DIR
+(full checkpoints, or the lean ``policy/`` export of ``--checkpoint-every 0``), so the
+episodes, their xi draws included, are those summary.json summarises; it says whether the replay matches summary.json. The first
 ``--episodes`` episodes are shown one after another, ``--steps + 1`` frames each (the reset and
 every step; default: the whole episode), at the env's real time (1 / dt frames per second).
 
 MuJoCo envs (findbox, fetchslide, scene) are drawn by MuJoCo's offscreen renderer
-(``experiments.frames``), through the OpenGL backend that MUJOCO_GL names; unset, egl where a
-libEGL loads (a GPU, or Mesa's CPU renderer), else osmesa (``experiments.gl_backend``). With none
+(``frames``), through the OpenGL backend that MUJOCO_GL names; unset, egl where a
+libEGL loads (a GPU, or Mesa's CPU renderer), else osmesa (``gl_backend``). With none
 available it prints one line saying what to install and exits with 2, writing nothing. spots is
-a matplotlib animation (``experiments.spots_animation``) and needs no OpenGL.
+a matplotlib animation (``spots_animation``) and needs no OpenGL.
 
 Writes FILE (default RUN_DIR/episodes.mp4) and, with ``--stills K``, K evenly spaced frames as
 PNGs beside it (FILE's stem + ``_frame<index>.png``). Bad input (not a run directory, too many
@@ -24,18 +24,20 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING
 
-from experiments.cli import ArgumentParser, UsageError, non_negative_int, positive_int, run_main
-from experiments.run_dir import TrainedRun, load_policy, read_record, read_run
-from experiments.train.summary import evaluation_collect, evaluation_env, evaluation_key
+from experiments.cli import ArgumentParser, UsageError, import_mjx_quietly, non_negative_int, positive_int, run_main
+from experiments.render import gl_backend, video
+from experiments.render.frames import MujocoFrames, recorder
+from experiments.render.replay import replay, report_replay
+from experiments.render.video import FORMATS
+from experiments.run_dir import TrainedRun, read_record, read_run
+from experiments.train.summary import evaluation_env
 
 if TYPE_CHECKING:
     from domcur_jax.collect import Rollout
-from experiments.video import FORMATS
+    from envs.base import Env
 
 MUJOCO_ENVS = ("findbox", "fetchslide", "scene")
 
@@ -56,7 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 @dataclasses.dataclass
-class Plan:
+class RenderPlan:
+    """What to replay (a run's evaluation) and how to draw it."""
+
     run: TrainedRun  # not loaded yet
     env_name: str
     env_overrides: dict
@@ -71,7 +75,7 @@ class Plan:
     height: int
 
 
-def plan_from_args(args: argparse.Namespace) -> Plan:
+def plan_from_args(args: argparse.Namespace) -> RenderPlan:
     """Check everything (and, for a MuJoCo env, that OpenGL renders) before loading the policy."""
     path = Path(args.run_dir)
     record = read_record(path, "RUN_DIR")
@@ -93,7 +97,7 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
         raise UsageError(f"--out {out}: unknown video format {out.suffix or '(none)'!r}; allowed: {', '.join(FORMATS)}")
     if not out.parent.is_dir():
         raise UsageError(f"--out {out}: no directory {out.parent}")
-    return Plan(run=run, env_name=env_name, env_overrides=overrides, seed=int(record.get("seed", 0)),
+    return RenderPlan(run=run, env_name=env_name, env_overrides=overrides, seed=int(record.get("seed", 0)),
                 eval_episodes=eval_episodes, eval_steps=eval_steps, episodes=args.episodes,
                 steps=args.steps or eval_steps, out=out, stills=args.stills, width=args.width, height=args.height)
 
@@ -107,9 +111,6 @@ def _episode_length(env_name: str, overrides: dict) -> int:
 def _import_mujoco(check_gl: bool) -> None:
     """Import mujoco (and mjx, quietly); with ``check_gl`` first render a test frame. A MUJOCO_GL
     mujoco refuses, or no working backend where one is needed, is a UsageError."""
-    from experiments import gl_backend
-    from experiments.cli import import_mjx_quietly
-
     try:
         if check_gl:
             gl_backend.probe()
@@ -122,59 +123,12 @@ def _import_mujoco(check_gl: bool) -> None:
     import_mjx_quietly()
 
 
-def replay(run: TrainedRun, env_name: str, env_overrides: dict, seed: int, eval_episodes: int,
-           eval_steps: int | None, record: Callable | None = None) -> Rollout:
-    """The run's evaluation rollout again (its policy restored): ``eval_episodes`` episodes of
-    ``eval_steps`` steps from seed ``seed``'s evaluation key; ``record`` as in make_collect."""
-    import envs
-
-    if run.ts is None:
-        load_policy(run, env_name, env_overrides)
-    env = evaluation_env(envs.make(env_name, **env_overrides), eval_steps)
-    collect = evaluation_collect(env, run.config, eval_episodes, record=record)
-    return collect(run.ts, evaluation_key(seed))
-
-
-def summary_mismatches(rollout: Any, summary: dict) -> list[str]:
-    """What of summary.json the replayed rollout does not reproduce (xi of the figure's episodes,
-    the mean r_cur per step); [] when it matches."""
-    import numpy as np
-
-    problems = []
-    xi_key = next((k for k in summary if k.startswith("eval_xi_first")), None)
-    if xi_key is not None:
-        expected = np.asarray(summary[xi_key], np.float64)
-        got = np.asarray(rollout.xi[: len(expected)], np.float64)
-        if got.shape != expected.shape or not np.allclose(got, expected, rtol=1e-6, atol=1e-7):
-            problems.append(f"xi of the first episodes {got.round(4).tolist()} != {expected.round(4).tolist()}")
-    r_cur = float(np.mean(np.asarray(rollout.eps_pre - rollout.eps_post)))
-    if "eval_mean_r_cur_per_step" in summary and not np.isclose(
-            r_cur, summary["eval_mean_r_cur_per_step"], rtol=1e-3, atol=1e-7):
-        problems.append(f"mean r_cur per step {r_cur:.6g} != {summary['eval_mean_r_cur_per_step']:.6g}")
-    return problems
-
-
-def _report_replay(rollout: Any, run_dir: Path) -> None:
-    path = run_dir / "summary.json"
-    if not path.is_file():
-        print(f"[domcur-jax] {path} is missing (the run was not evaluated): nothing to compare the replay with")
-        return
-    problems = summary_mismatches(rollout, json.loads(path.read_text()))
-    if problems:
-        print(f"[domcur-jax] warning: the replay differs from {path}: {'; '.join(problems)}")
-    else:
-        print(f"[domcur-jax] replayed the evaluation of {path} (same xi and mean r_cur)")
-
-
-def _title(plan: Plan) -> str:
+def _title(plan: RenderPlan) -> str:
     return f"{plan.env_name} {plan.run.method} seed {plan.seed}: "
 
 
-def _mujoco_video(plan: Plan, env: Any, rollout: Any) -> tuple[int, list[Path]]:
+def _mujoco_video(plan: RenderPlan, env: Env, rollout: Rollout) -> tuple[int, list[Path]]:
     import numpy as np
-
-    from experiments import video
-    from experiments.frames import MujocoFrames
 
     xi = np.asarray(rollout.xi)
     recorded = {k: np.asarray(v) for k, v in rollout.recorded.items()}
@@ -193,25 +147,24 @@ def _mujoco_video(plan: Plan, env: Any, rollout: Any) -> tuple[int, list[Path]]:
         frames.close()
 
 
-def execute(plan: Plan) -> dict:
+def execute(plan: RenderPlan) -> dict:
+    """Replay the evaluation, compare it with summary.json, write the video and stills."""
     import envs
     import numpy as np
 
     from domcur_jax import compilation_cache
-    from experiments import spots_animation
+    from experiments.render import spots_animation  # matplotlib, only for spots
 
     compilation_cache.enable()
     mujoco_env = plan.env_name in MUJOCO_ENVS
     env = evaluation_env(envs.make(plan.env_name, **plan.env_overrides), plan.eval_steps)
     record = None
     if mujoco_env:
-        from experiments.frames import recorder
-
         record = recorder(env)
     print(f"[domcur-jax] replaying {plan.eval_episodes} evaluation episodes of {plan.run.path} ...", flush=True)
     rollout = replay(plan.run, plan.env_name, plan.env_overrides, plan.seed, plan.eval_episodes,
                      plan.eval_steps, record)
-    _report_replay(rollout, plan.run.path)
+    report_replay(rollout, plan.run.path)
     if mujoco_env:
         count, stills = _mujoco_video(plan, env, rollout)
     else:
@@ -226,13 +179,7 @@ def execute(plan: Plan) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from experiments import gl_backend
-
     gl_backend.choose()  # MUJOCO_GL must be set before mujoco is first imported (plan_from_args)
     from domcur_jax.checkpoint import CheckpointError
 
     return run_main(build_parser(), plan_from_args, execute, argv, execute_errors=(CheckpointError,))
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -3,7 +3,7 @@
 ``recorder(env)`` is the ``record`` of ``make_collect``: what a frame needs of one env state
 (qpos, mocap pose, the goal of fetchslide). ``MujocoFrames(env)`` poses a copy of the env's
 CPU MjModel / MjData from one recorded step and the episode's xi, runs ``mj_forward`` and
-renders it offscreen (``mujoco.Renderer``; the GL backend is ``experiments.gl_backend``'s).
+renders it offscreen (``mujoco.Renderer``; the GL backend is ``gl_backend``'s).
 
 xi reaches the picture where it is geometry or state: the findbox box is a mocap body (its
 recorded mocap_pos is xi); an env with ``domain_model`` / ``model_in_axes`` (fetchslide's
