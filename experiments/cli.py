@@ -73,7 +73,8 @@ def new_output_dir(out: Path, flag: str = "--out", occupied: Callable[[Path], st
     return out
 
 
-def _one_line(error: BaseException) -> str:
+def one_line(error: BaseException) -> str:
+    """The error's message as one line."""
     return " ".join(str(error).split())
 
 
@@ -192,7 +193,7 @@ def run_main(
     try:
         plan = plan_from_args(args)
     except UsageError as error:
-        print(f"error: {_one_line(error)}", file=sys.stderr)
+        print(f"error: {one_line(error)}", file=sys.stderr)
         return USAGE_ERROR
     try:
         if interruptible:
@@ -201,7 +202,7 @@ def run_main(
         else:
             execute(plan)
     except execute_errors as error:
-        print(f"error: {_one_line(error)}", file=sys.stderr)
+        print(f"error: {one_line(error)}", file=sys.stderr)
         return USAGE_ERROR
     except Stopped as stopped:
         print(f"[domcur-jax] {stopped}", file=sys.stderr)

@@ -37,15 +37,22 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
-from experiments.cli import ArgumentParser, UsageError, new_output_dir, non_negative_int, positive_int, run_main
+from experiments.cli import (ArgumentParser, UsageError, new_output_dir, non_negative_int, one_line, positive_int,
+                             run_main)
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from domcur_jax.evaluation.dataset import TransitionDataset
+    from domcur_jax.evaluation.sequence_models import IdentifierConfig
 
 TRAIN_FRACTION = 0.6
 REPORT_AFTER = (1, 10, 50, 100, 200)  # samples; those <= T are reported
 
 
-def real_world_config(steps: int, seed: int):
+def real_world_config(steps: int, seed: int) -> IdentifierConfig:
     """The paper's real-world identification set-up (see the module docstring)."""
     from domcur_jax.evaluation.sequence_models import IdentifierConfig
 
@@ -74,24 +81,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 @dataclasses.dataclass
-class Plan:
+class IdentifyPlan:
+    """The recorded episodes, their split and the identifier to train on them."""
+
     data: Path
     out: Path
     seed: int
-    split: str
-    weights_source: str
+    split: str  # "group" or "episode"
+    weights_source: str  # what episode_weights took the weights from
     notes: list[str]
-    dataset: Any
-    train: Any
-    held_out: Any
-    config: Any
+    dataset: TransitionDataset
+    train: TransitionDataset
+    held_out: TransitionDataset
+    config: IdentifierConfig
 
 
-def _one_line(message: Any) -> str:
-    return " ".join(str(message).split())
-
-
-def episode_weights(ds) -> tuple[Any, str]:
+def episode_weights(ds: TransitionDataset) -> tuple[np.ndarray, str]:
     """(weights (N,), where they came from): sequence_group, else the file's weights, else equal."""
     import numpy as np
 
@@ -104,7 +109,7 @@ def episode_weights(ds) -> tuple[Any, str]:
     return np.ones(ds.num_episodes, np.float32), "equal"
 
 
-def plan_from_args(args: argparse.Namespace) -> Plan:
+def plan_from_args(args: argparse.Namespace) -> IdentifyPlan:
     """Validate everything, load the data and split it; raises UsageError, writes nothing."""
     import jax
     import numpy as np
@@ -118,7 +123,7 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
     try:
         ds = load_npz(data)
     except ValueError as error:
-        raise UsageError(_one_line(error)) from None
+        raise UsageError(one_line(error)) from None
     mode = args.split or ("group" if ds.group is not None else "episode")
     if mode == "group" and ds.group is None:
         raise UsageError(f"--split group needs a sequence_group array in {data}; it has none (use --split episode)")
@@ -130,8 +135,8 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
     try:
         train, held_out = split(ds, TRAIN_FRACTION, jax.random.PRNGKey(args.seed), by_group=mode == "group")
     except ValueError as error:
-        raise UsageError(_one_line(error)) from None
-    return Plan(data=data, out=out, seed=args.seed, split=mode, weights_source=source, notes=notes,
+        raise UsageError(one_line(error)) from None
+    return IdentifyPlan(data=data, out=out, seed=args.seed, split=mode, weights_source=source, notes=notes,
                 dataset=ds, train=train, held_out=held_out, config=real_world_config(args.steps, args.seed))
 
 
@@ -167,7 +172,7 @@ def _plot(held_out, train, baseline: float, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def execute(plan: Plan) -> dict:
+def execute(plan: IdentifyPlan) -> dict:
     """Train on the train split, evaluate both splits, write identify.json and the figure."""
     import jax
     import numpy as np
