@@ -36,7 +36,8 @@ from benchmarks import common
 from domcur_jax import bkf, compilation_cache, xla_cpu
 from domcur_jax.buffer import EpisodeBuffer
 from domcur_jax.evaluation import collectors
-from domcur_jax.train import make_model, make_model_optimizer, make_model_update
+from domcur_jax.config import make_model
+from domcur_jax.train import make_model_optimizer, make_model_update
 
 COLLECTORS = ("random", "random_reach", "table_reach", "sweep")
 CLASSES = ("first_contact", "later_contact", "table_contact", "free")

@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # steps_per_sec, run a
 import steps_per_sec  # noqa: E402
 
 import envs  # noqa: E402
-from domcur_jax.train import TrainConfig  # noqa: E402
+from domcur_jax.config import TrainConfig  # noqa: E402
 from envs.brax_adapter import BraxEnv, install_jax_compat  # noqa: E402
 from experiments.configs import presets  # noqa: E402
 

@@ -25,7 +25,8 @@ import jax
 
 import envs
 from domcur_jax import compilation_cache
-from domcur_jax.train import make_collect, make_train
+from domcur_jax.collect import make_collect
+from domcur_jax.train import make_train
 from experiments.configs import presets
 from experiments.train.seeds import batched, seed_keys, seed_slice
 from experiments.summaries import SUMMARIES

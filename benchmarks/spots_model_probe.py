@@ -26,7 +26,8 @@ import numpy as np
 import envs
 from domcur_jax import compilation_cache
 from domcur_jax.evaluation.collectors import spots_tour
-from domcur_jax.train import make_model, make_train
+from domcur_jax.config import make_model
+from domcur_jax.train import make_train
 from experiments.configs import presets
 
 TOURS = 256

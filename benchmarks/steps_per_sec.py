@@ -40,7 +40,9 @@ import jax.numpy as jnp
 
 import envs
 from domcur_jax import batching, compilation_cache
-from domcur_jax.train import TrainConfig, make_collect, make_train
+from domcur_jax.collect import make_collect
+from domcur_jax.config import TrainConfig
+from domcur_jax.train import make_train
 from experiments.configs import presets
 
 

@@ -45,18 +45,10 @@ from flax import struct
 
 from domcur_jax import bkf, ppo, rewards
 from domcur_jax.buffer import EpisodeBuffer, device_memory_bytes, episode_bytes, fit_capacity
-from domcur_jax.collect import Rollout, finite_episodes, make_collect, mask_nonfinite
-from domcur_jax.config import (METHODS, MODEL_CONTEXTS, POLICY_INPUTS, PREDICTION_HEADS, ModelConfig, TrainConfig,
-                               make_model, model_schedule, policy_input_size)
+from domcur_jax.collect import Rollout, make_collect, mask_nonfinite
+from domcur_jax.config import TrainConfig, make_model, model_schedule, policy_input_size
 from domcur_jax.normalizer import RunningStats
 from domcur_jax.sharding import Layout, num_envs_error
-
-__all__ = [
-    "METHODS", "MODEL_CONTEXTS", "POLICY_INPUTS", "PREDICTION_HEADS", "ModelConfig", "Rollout", "TrainConfig",
-    "TrainState", "buffer_capacity", "finite_episodes", "make_collect", "make_model", "make_model_optimizer", "make_model_update",
-    "make_train", "mask_nonfinite", "policy_input_size",
-]
-
 
 @struct.dataclass
 class TrainState:

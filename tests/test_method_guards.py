@@ -11,7 +11,8 @@ import envs
 from domcur_jax import ppo
 from domcur_jax.collect import make_collect
 from domcur_jax.ppo import PPOConfig
-from domcur_jax.train import ModelConfig, TrainConfig, make_train
+from domcur_jax.config import ModelConfig, TrainConfig
+from domcur_jax.train import make_train
 from envs.spots import SpotsAndHoneypots
 
 ENV = envs.make("spots", episode_length=12)

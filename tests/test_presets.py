@@ -2,7 +2,7 @@
 paper's stated settings; unknown names are one clear error."""
 import pytest
 
-from domcur_jax.train import TrainConfig
+from domcur_jax.config import TrainConfig
 
 import envs
 from experiments.configs import presets

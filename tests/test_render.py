@@ -81,7 +81,7 @@ def render_cli(argv, env=None, timeout=600):
 
 
 def test_replay_reproduces_the_summary_xi_and_r_cur(spots_run):
-    from domcur_jax.train import METHODS
+    from domcur_jax.config import METHODS
 
     record = json.loads((spots_run / "config.json").read_text())
     summary = json.loads((spots_run / "summary.json").read_text())

@@ -49,7 +49,8 @@ def test_one_device_layout_constrains_nothing():
 
 def test_buffer_capacity_splits_its_pairs_evenly():
     import envs
-    from domcur_jax.train import TrainConfig, buffer_capacity
+    from domcur_jax.config import TrainConfig
+    from domcur_jax.train import buffer_capacity
 
     env = envs.make("spots", episode_length=20)
     config = TrainConfig(num_envs=8, buffer_episodes=66)  # 33 pairs

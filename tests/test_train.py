@@ -8,7 +8,9 @@ import pytest
 
 import envs
 from domcur_jax.ppo import PPOConfig
-from domcur_jax.train import ModelConfig, TrainConfig, make_collect, make_train
+from domcur_jax.collect import make_collect
+from domcur_jax.config import ModelConfig, TrainConfig
+from domcur_jax.train import make_train
 
 ENV = envs.make("spots", episode_length=20)
 CONFIG = TrainConfig(
@@ -170,7 +172,7 @@ def test_coloured_noise_correlates_the_actions_and_keeps_per_step_log_probs(expo
 def test_model_and_buffer_see_the_applied_clipped_action():
     """The policy's raw samples exceed the env's limit; the env clips them, and the model
     must be given (and the buffer must keep) the action that was applied."""
-    from domcur_jax.train import make_collect
+    from domcur_jax.collect import make_collect
 
     config = dataclasses.replace(CONFIG, ppo=dataclasses.replace(CONFIG.ppo, init_std=3.0))
     init_fn, train_step = make_train(ENV, config)
@@ -233,7 +235,7 @@ def test_config_rejects_bad_values(change, message):
 def test_model_config_reaches_the_bkf():
     # init_noise sets r of the untrained measurement network; learn_prior=False pins the
     # prior at (0, 1) whatever the prior parameters hold.
-    from domcur_jax.train import make_model
+    from domcur_jax.config import make_model
 
     env = envs.make("spots")
     config = TrainConfig(model=ModelConfig(hidden=(16,), init_noise=7.0, learn_prior=False))

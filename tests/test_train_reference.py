@@ -16,7 +16,8 @@ import pytest
 import envs
 from domcur_jax.bkf import ModelConfig
 from domcur_jax.ppo import PPOConfig
-from domcur_jax.train import TrainConfig, make_train
+from domcur_jax.config import TrainConfig
+from domcur_jax.train import make_train
 
 REFERENCE = Path(__file__).parent / "data" / "train_step_reference.json"
 ITERATIONS = 3

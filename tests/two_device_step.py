@@ -21,7 +21,9 @@ from domcur_jax import compilation_cache
 from domcur_jax.bkf import ModelConfig
 from domcur_jax.ppo import PPOConfig
 from domcur_jax.sharding import AXIS, Layout, make_mesh
-from domcur_jax.train import TrainConfig, make_collect, make_train
+from domcur_jax.collect import make_collect
+from domcur_jax.config import TrainConfig
+from domcur_jax.train import make_train
 
 STEPS = 2
 ENV = envs.make("spots", episode_length=20)

@@ -8,7 +8,7 @@ import dataclasses
 import jax
 
 from domcur_jax.ppo import PPOConfig
-from domcur_jax.train import ModelConfig, TrainConfig
+from domcur_jax.config import ModelConfig, TrainConfig
 
 PRESET_NAMES = ("auto", "cpu", "gpu", "paper")
 SIZES = ("cpu", "gpu")

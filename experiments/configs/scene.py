@@ -13,7 +13,7 @@ from pathlib import Path
 
 
 from domcur_jax.ppo import PPOConfig
-from domcur_jax.train import ModelConfig, TrainConfig
+from domcur_jax.config import ModelConfig, TrainConfig
 from envs.scene_spec import SceneError, read_toml
 from experiments.configs import presets
 from experiments.configs.presets import PRESET_NAMES, Preset
