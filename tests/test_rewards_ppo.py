@@ -4,16 +4,25 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from domcur_jax import ppo
-from domcur_jax.rewards import curiosity, domain_curiosity
+from domcur_jax import ppo, rewards
+
+
+def reward(method, eps_pre, eps_post, control_cost, lam, contact_cost=0.0, control_coef=1.0, contact_coef=1.0):
+    """The per-step reward ``Method.reward_terms`` gives (no task reward)."""
+    return rewards.method(method).reward_terms(eps_pre, eps_post, 0.0, control_cost, contact_cost, lam,
+                                               control_coef, contact_coef).total
 
 
 def test_reward_formulas():
-    r = domain_curiosity(jnp.array(0.5), jnp.array(0.2), jnp.array(4.0), lam=10.0,
-                         contact_cost=jnp.array(1.0), control_coef=0.5, contact_coef=2.0)
+    # domain curiosity: r = -c * control - c_f * contact + lam * (eps_pre - eps_post)
+    r = reward("domain_curiosity", jnp.array(0.5), jnp.array(0.2), jnp.array(4.0), lam=10.0,
+               contact_cost=jnp.array(1.0), control_coef=0.5, contact_coef=2.0)
     assert float(r) == pytest.approx(-0.5 * 4.0 - 2.0 * 1.0 + 10.0 * 0.3)
-    assert float(domain_curiosity(1.0, 1.0, 3.0, lam=1e4)) == pytest.approx(-3.0)
-    assert float(curiosity(jnp.array(0.5), jnp.array(4.0), lam=10.0, control_coef=0.5)) == pytest.approx(3.0)
+    # nothing explained (eps_pre == eps_post): only the cost, however large lam
+    assert float(reward("domain_curiosity", 1.0, 1.0, 3.0, lam=1e4)) == pytest.approx(-3.0)
+    # curiosity: r = -c * control + lam * eps_pre, whatever eps_post is
+    r = reward("curiosity", jnp.array(0.5), jnp.array(0.3), jnp.array(4.0), lam=10.0, control_coef=0.5)
+    assert float(r) == pytest.approx(3.0)
 
 
 def test_gae_hand_computed():
