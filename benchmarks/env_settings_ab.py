@@ -1,11 +1,12 @@
 """Env-only rollout speed of several env settings, A/B in one process with alternating calls
 (so load that comes and goes on a shared machine hits every setting alike).
 
-    python benchmarks/env_settings_ab.py --env findbox --num-envs 16 --rounds 7 \
+    python -m benchmarks.env_settings_ab --env findbox --num-envs 16 --rounds 7 \
         --variants '{"old": {"solver_iterations": 6, "ls_iterations": 8}, "new": {}}'
 
 Each variant is a JSON object of env field overrides on top of the preset's (the first is
-the baseline). Prints each variant's median seconds per rollout, env-steps/s and speed-up.
+the baseline). Prints each variant's median seconds per rollout, env-steps/s and speed-up,
+then the whole result as JSON with ``benchmarks.common.metadata()``.
 """
 from __future__ import annotations
 
@@ -14,15 +15,12 @@ import json
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import jax
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # steps_per_sec, run as a script
-import steps_per_sec  # noqa: E402
-
-import envs  # noqa: E402
-from experiments.configs import presets  # noqa: E402
+import envs
+from benchmarks import common, steps_per_sec
+from experiments.configs import presets
 
 
 def compare(env_name: str, preset: str, num_envs: int, rounds: int, variants: dict[str, dict]) -> dict:
@@ -48,7 +46,7 @@ def compare(env_name: str, preset: str, num_envs: int, rounds: int, variants: di
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks.env_settings_ab", description=__doc__.splitlines()[0])
     p.add_argument("--env", default="findbox", choices=envs.names())
     p.add_argument("--preset", default="auto", choices=presets.PRESET_NAMES)
     p.add_argument("--num-envs", type=int, default=16)
@@ -61,7 +59,7 @@ def main(argv=None) -> int:
     result = compare(args.env, args.preset, args.num_envs, args.rounds, variants)
     for name, r in result.items():
         print(f"{name:12s} {r['seconds']:.3f} s/call  {r['steps_per_s']:10.0f} env-steps/s  x{r['speed_up']:.2f}")
-    print(json.dumps({"env": args.env, "num_envs": args.num_envs, **steps_per_sec.machine(),
+    print(json.dumps({"env": args.env, "num_envs": args.num_envs, **common.metadata(),
                       "variants": variants, "result": result}, indent=2))
     return 0
 

@@ -1,7 +1,7 @@
 """Brax's own PPO trainer on our environments, beside our env-only, rollout+model and
 train_step figures, all measured in one process (so the ratios compare on one card).
 
-    python benchmarks/peers.py --env findbox [--num-envs 2048] [--preset auto] [--quick]
+    python -m benchmarks.peers --env findbox [--num-envs 2048] [--preset auto] [--quick]
                                [--out benchmarks/results] [--code SHA]
 
 For each num_envs: ``steps_per_sec.measure_row`` times our three parts (train_step in its
@@ -13,8 +13,8 @@ lambda, clip, entropy coefficient, gradient clip, hidden sizes and observation
 normalisation. Brax's SPS is its own ``training/sps`` of the second training epoch (the
 first compiles); evaluations are off. Rows are merged (by env, num_envs, card) into
 ``<out>/peers_<card>.json``, written after each row, as a list of
-{"env", "num_envs", "card", "date", "code", "env_only_sps", "rollout_with_model_sps",
-"train_step_sps", "brax_ppo_sps", ...}. ``--quick`` is a CPU smoke size: one timed call
+{"env", "num_envs", ``benchmarks.common.metadata()`` (card, date, code, ...), "env_only_sps",
+"rollout_with_model_sps", "train_step_sps", "brax_ppo_sps", ...}. ``--quick`` is a CPU smoke size: one timed call
 per part and one Brax training step per epoch. ``--reference-env-overrides`` adds the
 env-only figure of other env settings (``env_only_reference_sps``) from the same process.
 """
@@ -24,23 +24,15 @@ import argparse
 import dataclasses
 import functools
 import json
-import re
-import subprocess
 import sys
 import time
 from pathlib import Path
 
-import jax
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # steps_per_sec, run as a script
-import steps_per_sec  # noqa: E402
-
-import envs  # noqa: E402
-from domcur_jax.config import TrainConfig  # noqa: E402
-from envs.brax_adapter import BraxEnv, install_jax_compat  # noqa: E402
-from experiments.configs import presets  # noqa: E402
-
-RESULTS = Path(__file__).resolve().parent / "results"
+import envs
+from benchmarks import common, steps_per_sec
+from domcur_jax.config import TrainConfig
+from envs.brax_adapter import BraxEnv, install_jax_compat
+from experiments.configs import presets
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,27 +104,9 @@ def brax_ppo_sps(env, config: TrainConfig, steps_per_epoch: int) -> dict:
     }
 
 
-def card_name() -> str:
-    """The device kind as a file-name slug, e.g. "nvidia_h100_80gb_hbm3", "cpu"."""
-    device = jax.devices()[0]
-    return re.sub(r"[^a-z0-9]+", "_", getattr(device, "device_kind", str(device)).lower()).strip("_")
-
-
-def code_version() -> str:
-    """Short commit of the checkout ("+dirty" with uncommitted changes); "unknown" without git."""
-    here = Path(__file__).resolve().parent
-    try:
-        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True,
-                             text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                               capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return sha + ("+dirty" if dirty else "")
-
-
-def peer_row(env_name: str, env, config: TrainConfig, timing: Timing, code: str,
+def peer_row(env_name: str, env, config: TrainConfig, timing: Timing, meta: dict,
              reference_env=None) -> dict:
+    """One row: our three parts and Brax's PPO on ``config.num_envs`` envs, with ``meta``."""
     ours = steps_per_sec.measure_row(env, config, timing.repeats, steps_per_sec.PARTS,
                                      timing.warmup_calls, train_phases=("train_step",))
     reference = {}
@@ -140,20 +114,16 @@ def peer_row(env_name: str, env, config: TrainConfig, timing: Timing, code: str,
         reference = steps_per_sec.measure_row(reference_env, config, timing.repeats, ("env",),
                                               timing.warmup_calls)
     brax = brax_ppo_sps(env, config, timing.brax_steps_per_epoch)
-    machine = steps_per_sec.machine()
     row = {
-        "env": env_name, "num_envs": config.num_envs, "card": machine["device"],
-        "date": machine["date"], "code": code,
+        "env": env_name, "num_envs": config.num_envs, **meta,
         "env_only_sps": ours["env_only_steps_per_s"],
         "rollout_with_model_sps": ours["rollout_with_model_steps_per_s"],
         "train_step_sps": ours["train_step_steps_per_s"],
         **brax,
         **({"env_only_reference_sps": reference["env_only_steps_per_s"]} if reference else {}),
         "episode_length": env.episode_length, "env_batching": ours["env_batching"],
-        "jax_version": machine["jax_version"], "compile_s": ours["compile_s"],
-        "train_step_compile": ours["train_step_compile"],
+        "compile_s": ours["compile_s"], "train_step_compile": ours["train_step_compile"],
         "repeats": timing.repeats, "warmup_calls": timing.warmup_calls,
-        "command": " ".join(sys.argv),
     }
     row["train_step_over_brax"] = row["train_step_sps"] / row["brax_ppo_sps"]
     row["train_step_over_env_only"] = row["train_step_sps"] / row["env_only_sps"]
@@ -172,7 +142,7 @@ def merge(path: Path, rows: list[dict]) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks.peers", description=__doc__.splitlines()[0])
     p.add_argument("--env", default="findbox", choices=envs.names())
     p.add_argument("--preset", default="auto", choices=presets.PRESET_NAMES)
     p.add_argument("--num-envs", type=int, nargs="+", help="default: the preset's num_envs")
@@ -181,8 +151,8 @@ def main(argv=None) -> int:
     p.add_argument("--reference-env-overrides",
                    help="JSON of env field overrides for one more env-only figure "
                         "(env_only_reference_sps), e.g. the physics settings before a change")
-    p.add_argument("--out", default=str(RESULTS), help="folder of peers_<card>.json")
-    p.add_argument("--code", help="code version to record (default: git rev-parse of this checkout)")
+    p.add_argument("--out", default=str(common.RESULTS), help="folder of peers_<card>.json")
+    p.add_argument("--code", help="code version to record (default: benchmarks.common.code_version())")
     args = p.parse_args(argv)
     env_overrides = steps_per_sec.json_arg(p, "--env-overrides", args.env_overrides)
     _, base, env = steps_per_sec.setup(args.env, args.preset, env_overrides=env_overrides)
@@ -194,13 +164,14 @@ def main(argv=None) -> int:
     if any(n <= 0 for n in sizes):
         p.error("--num-envs must be positive")
     timing = QUICK if args.quick else Timing()
-    code = args.code or code_version()
-    path = Path(args.out) / f"peers_{card_name()}.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = common.metadata()
+    if args.code:
+        meta["code"] = args.code
+    path = Path(args.out) / f"peers_{common.card_slug()}.json"
     rows: list[dict] = []
     for n in sizes:
-        rows.append(peer_row(args.env, env, steps_per_sec.sized(base, n), timing, code, reference_env))
-        path.write_text(json.dumps(merge(path, rows[-1:]), indent=2) + "\n")
+        rows.append(peer_row(args.env, env, steps_per_sec.sized(base, n), timing, meta, reference_env))
+        common.write_json(path, merge(path, rows[-1:]))
     print(f"wrote {path}")
     return 0
 

@@ -1,7 +1,7 @@
 """Train several seeds of preset variants at once (``jax.vmap`` over seeds) and summarise
 each seed's policy, to see how a result depends on the seed and on a setting.
 
-    python benchmarks/seed_sweep.py --env spots --variants VARIANTS.json [--seeds 4]
+    python -m benchmarks.seed_sweep --env spots --variants VARIANTS.json [--seeds 4]
                                     [--preset auto] [--time-budget 600] [--json OUT.jsonl]
 
 VARIANTS.json is a list of ``[name, overrides]``: ``overrides`` replaces TrainConfig
@@ -13,7 +13,8 @@ GPU, where one seed leaves the card mostly idle; seed s starts from the same key
 ``experiments.run --seed s``, though batched float arithmetic can make its run differ),
 then 100 fresh episodes per seed are summarised as ``experiments.run`` does. A variant
 starts only while ``--time-budget`` seconds have not passed; each finished variant is
-appended to ``--json`` as one line, so a cut run keeps what it did.
+appended to ``--json`` as one line (with ``benchmarks.common.metadata()``), so a cut run
+keeps what it did.
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ import time
 import jax
 
 import envs
+from benchmarks import common
 from domcur_jax import compilation_cache
 from domcur_jax.collect import make_collect
 from domcur_jax.train import make_train
@@ -34,7 +36,7 @@ from experiments.summaries import SUMMARIES
 
 def main(argv: list[str] | None = None) -> None:
     """Parse arguments, train every variant that fits the time budget, print and append."""
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks.seed_sweep", description=__doc__.split("\n\n")[0])
     p.add_argument("--env", required=True, choices=sorted(SUMMARIES))
     p.add_argument("--variants", required=True, help="JSON file: list of [name, overrides]")
     p.add_argument("--seeds", type=int, default=4, help="seeds per variant, trained under one vmap")
@@ -84,8 +86,7 @@ def main(argv: list[str] | None = None) -> None:
             with open(args.json, "a") as f:
                 f.write(json.dumps({
                     "name": name, "config": repr(config), "iterations": iterations, "seeds": args.seeds,
-                    "train_seconds": train_seconds, "backend": jax.default_backend(),
-                    "device": str(jax.devices()[0]), "jax_version": jax.__version__,
+                    "train_seconds": train_seconds, **common.metadata(),
                     "progress": progress, "summaries": summaries,
                 }) + "\n")
 

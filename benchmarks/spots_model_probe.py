@@ -1,17 +1,19 @@
 """How fast the BKF learns the spots from the data Algorithm 1 gives it before PPO starts.
 
-    python benchmarks/spots_model_probe.py [--iterations 300] [--every 50] [--seed 0]
+    python -m benchmarks.spots_model_probe [--iterations 300] [--every 50] [--seed 0]
                                            [--overrides JSON] [--json OUT.json]
 
 Runs the spots preset's train_step with the policy frozen at its initial Gaussian (a
 model-only warm-up as long as ``--iterations``), so the model learns from random walks
 only. Every ``--every`` iterations it scores the model on 256 scripted tours
-(``collectors.spots_tour``: each spot entered once, then the honeypot) and prints, per
+(``collectors.spots_tour``: each spot entered once, then the honeypot; ``BKF.observe_episode``,
+as the rollout scores a transition) and prints, per
 spot, the mean r_cur = eps_pre - eps_post of the first in-spot transition next to its
 eps_pre: the reward a policy would get for a spot, and how much of the surprise the
 belief update explains (1.0 = all). The honeypot's mean r_cur should stay ~0.
-``--overrides`` changes the preset as in ``seed_sweep.py`` (e.g.
-``'{"model": {"causal_window": null}}'``). The quality of a model, not a speed figure.
+``--overrides`` changes the preset as in ``benchmarks.seed_sweep`` (e.g.
+``'{"model": {"causal_window": null}}'``). ``--json`` writes the probes with
+``benchmarks.common.metadata()``. The quality of a model, not a speed figure.
 """
 from __future__ import annotations
 
@@ -24,6 +26,7 @@ import jax
 import numpy as np
 
 import envs
+from benchmarks import common
 from domcur_jax import compilation_cache
 from domcur_jax.evaluation.collectors import spots_tour
 from domcur_jax.config import make_model
@@ -48,11 +51,11 @@ def first_entry_masks(env, obs: np.ndarray) -> tuple[list[np.ndarray], np.ndarra
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks.spots_model_probe", description=__doc__.split("\n\n")[0])
     p.add_argument("--iterations", type=int, default=300, help="model-only train_step calls (default 300)")
     p.add_argument("--every", type=int, default=50, help="iterations between probes (default 50)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--overrides", default="{}", help="JSON changes to the cpu preset (see seed_sweep.py)")
+    p.add_argument("--overrides", default="{}", help="JSON changes to the cpu preset (see benchmarks.seed_sweep)")
     p.add_argument("--json", help="write the probes here")
     args = p.parse_args(argv)
     if args.iterations <= 0 or args.every <= 0:
@@ -75,14 +78,8 @@ def main(argv: list[str] | None = None) -> None:
 
     @jax.jit
     def tour_errors(model_params):
-        def episode(o, a):
-            def step(belief, transition):
-                pre, post, belief = model.observe(model_params, belief, *transition)
-                return belief, (pre, post)
-
-            return jax.lax.scan(step, model.prior(model_params), (o[:-1], a, o[1:]))[1]
-
-        return jax.vmap(episode)(obs, actions)
+        """(eps_pre, eps_post) of every tour transition, (tours, T) each."""
+        return jax.vmap(lambda o, a: model.observe_episode(model_params, o, a)[:2])(obs, actions)
 
     ts = init_fn(jax.random.PRNGKey(args.seed))
     probes, started = [], time.time()
@@ -106,12 +103,10 @@ def main(argv: list[str] | None = None) -> None:
                   f"r_cur/eps_pre per spot {spots} | honeypot {probe['honeypot_r_cur']:.4f}/"
                   f"{probe['honeypot_eps_pre']:.2f}", flush=True)
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump({
-                "overrides": json.loads(args.overrides), "config": repr(config), "seed": args.seed,
-                "backend": jax.default_backend(), "device": str(jax.devices()[0]),
-                "jax_version": jax.__version__, "probes": probes,
-            }, f, indent=1)
+        common.write_json(args.json, {
+            "overrides": json.loads(args.overrides), "config": repr(config), "seed": args.seed,
+            **common.metadata(), "probes": probes,
+        })
 
 
 if __name__ == "__main__":

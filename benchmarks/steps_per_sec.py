@@ -1,7 +1,7 @@
 """Env-steps per second of (1) the environment alone, (2) the rollout with pre/post model
 predictions and rewards, (3) the full train_step, at several num_envs.
 
-    python benchmarks/steps_per_sec.py --env spots [--num-envs 64 256 1024] [--repeats 5]
+    python -m benchmarks.steps_per_sec --env spots [--num-envs 64 256 1024] [--repeats 5]
                                        [--preset auto] [--parts env rollout train]
                                        [--batching auto] [--warmup-calls 3]
                                        [--overrides JSON] [--env-overrides JSON]
@@ -9,9 +9,8 @@ predictions and rewards, (3) the full train_step, at several num_envs.
                                        [--no-cache] [--json OUT.json]
 
 Each figure is the median over ``--repeats`` timed calls after one compile call and
-``--warmup-calls`` untimed calls (default 3: on the 2-core CPU the first few calls of a
-fresh process ran up to 1.6x slower than later ones, 2026-12-16); compile times are
-reported separately. The train_step is timed in both of its phases, each from a fresh
+``--warmup-calls`` untimed calls (the first calls of a fresh process run slower than later
+ones); compile times are reported separately. The train_step is timed in both of its phases, each from a fresh
 state: ``train_step_warmup`` at iteration 0 (the model-only warm-up: no policy change,
 ``model_warmup_epochs`` model passes) and ``train_step`` after the warm-up and the clip
 ramp (the PPO phase, ``model_epochs`` passes). All parts are measured in one process
@@ -21,15 +20,15 @@ preset's ``env_batching`` (e.g. to compare ``map`` and ``map_vmap`` on the CPU);
 ``--env-overrides`` sets env fields (e.g. findbox's ``solver_iterations``). Each row also
 reports the train_step's first-call compile time (``train_step_compile``: trace+lower and
 XLA compile); with the persistent cache warm that is a cache load, so ``--no-cache`` gives
-the cold figure. The functions (``setup``, ``sized``, ``measure_row``) are what
-benchmarks/peers.py reuses.
+the cold figure. The result records where and from what it was measured
+(``benchmarks.common.metadata``). The functions (``setup``, ``sized``, ``measure_row``) are
+what ``benchmarks.peers`` reuses.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
-import platform
 import statistics
 import sys
 import time
@@ -39,6 +38,7 @@ import jax
 import jax.numpy as jnp
 
 import envs
+from benchmarks import common
 from domcur_jax import batching, compilation_cache
 from domcur_jax.collect import make_collect
 from domcur_jax.config import TrainConfig
@@ -177,19 +177,8 @@ def measure(env_name: str, preset_name: str, sizes: list[int], repeats: int,
             for n in sizes]
     return {
         "env": env_name, "preset": preset.name, "episode_length": env.episode_length,
-        **machine(), "repeats": repeats, "warmup_calls": warmup_calls,
-        "overrides": overrides or {}, "env_overrides": env_overrides or {},
-        "command": " ".join(sys.argv), "rows": rows,
-    }
-
-
-def machine() -> dict:
-    """Backend, card, versions and date of this process (for every result file)."""
-    device = jax.devices()[0]
-    return {
-        "backend": jax.default_backend(), "device": getattr(device, "device_kind", str(device)),
-        "jax_version": jax.__version__, "python": platform.python_version(),
-        "date": time.strftime("%Y-%m-%d"),
+        **common.metadata(), "repeats": repeats, "warmup_calls": warmup_calls,
+        "overrides": overrides or {}, "env_overrides": env_overrides or {}, "rows": rows,
     }
 
 
@@ -204,7 +193,7 @@ def json_arg(parser: argparse.ArgumentParser, name: str, text: str) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks.steps_per_sec", description=__doc__.splitlines()[0])
     p.add_argument("--env", default="spots", choices=envs.names())
     p.add_argument("--preset", default="auto", choices=presets.PRESET_NAMES)
     p.add_argument("--num-envs", type=int, nargs="+", help="default: 64 256 1024 on CPU, 1024 4096 16384 otherwise")
@@ -213,7 +202,7 @@ def main(argv=None) -> int:
     p.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS), help="what to time (default: all)")
     p.add_argument("--batching", choices=batching.BATCHING_MODES, help="override the preset's env_batching")
     p.add_argument("--overrides", default="{}",
-                   help='JSON of preset overrides, as benchmarks/seed_sweep.py takes, e.g. \'{"model_epochs": 8}\'')
+                   help='JSON of preset overrides, as benchmarks.seed_sweep takes, e.g. \'{"model_epochs": 8}\'')
     p.add_argument("--env-overrides", default="{}",
                    help='JSON of env field overrides on top of the preset\'s, e.g. \'{"solver_iterations": 2}\'')
     p.add_argument("--train-phases", nargs="+", choices=TRAIN_PHASES, default=list(TRAIN_PHASES),
@@ -232,11 +221,9 @@ def main(argv=None) -> int:
         p.error(f"bad --overrides {args.overrides!r}: {e}")
     result = measure(args.env, args.preset, sizes, args.repeats, tuple(args.parts), args.batching,
                      args.warmup_calls, overrides, env_overrides, tuple(args.train_phases), not args.no_cache)
-    text = json.dumps(result, indent=2)
-    print(text)
+    print(json.dumps(result, indent=2))
     if args.json:
-        with open(args.json, "w") as f:
-            f.write(text)
+        common.write_json(args.json, result)
     return 0
 
 

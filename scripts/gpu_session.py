@@ -14,6 +14,8 @@ it ends (small JSON, figures and lean policy exports; never full checkpoints):
   fetchslide     the fetchslide Tables I and II (its gpu preset's policies trained there)
   spots          the spots gpu preset, end to end
   findbox_probe  benchmarks.findbox_model_probe at its gpu size, the preset's model and the pair loss
+  env_throughput benchmarks.steps_per_sec: env-only rollouts of findbox and fetchslide at
+                 256, 1024, 4096 and 16384 envs
 
 ``--steps`` picks a subset (default: all, in this order). Every command's output goes to
 ``OUT/<step>/log.txt``; ``OUT/session.json`` says what ran, for how long and what was skipped.
@@ -36,7 +38,8 @@ FINDBOX_RUNS = Path("runs/findbox-gpu-seeds")
 # Seconds each step is expected to take on one H100 (compiles included); a step starts only
 # if this much is left.
 EXPECTED_S = {"findbox_train": 420, "findbox_eval": 300, "peers": 420, "fetchslide": 540, "spots": 480,
-              "findbox_probe": 240}
+              "findbox_probe": 240, "env_throughput": 280}
+ENV_SIZES = ("256", "1024", "4096", "16384")  # env_throughput's num_envs
 
 
 def run(command: list[str], log: Path, timeout: float) -> int:
@@ -114,8 +117,17 @@ def findbox_probe(out: Path, left: float) -> None:
                "--json", str(out / "probe_pair_delta.json")), log, deadline - time.time() - 10)
 
 
+def env_throughput(out: Path, left: float) -> None:
+    log = out / "log.txt"
+    deadline = time.time() + left
+    run(python("-m", "benchmarks.steps_per_sec", "--env", "findbox", "--parts", "env", "--num-envs", *ENV_SIZES,
+               "--repeats", "2", "--json", str(out / "findbox_env.json")), log, 0.55 * left)
+    run(python("-m", "benchmarks.steps_per_sec", "--env", "fetchslide", "--parts", "env", "--num-envs", *ENV_SIZES,
+               "--repeats", "2", "--json", str(out / "fetchslide_env.json")), log, deadline - time.time() - 10)
+
+
 STEPS = {"findbox_train": findbox_train, "findbox_eval": findbox_eval, "peers": peers, "fetchslide": fetchslide,
-         "spots": spots, "findbox_probe": findbox_probe}
+         "spots": spots, "findbox_probe": findbox_probe, "env_throughput": env_throughput}
 
 
 def main(argv: list[str] | None = None) -> int:
