@@ -31,7 +31,7 @@ compared) but has no policy update; ``task`` is PPO on the environment's own rew
 the control/contact cost (the paper's task-policy baseline, e.g. FetchSlide), with the
 model trained alongside on its data. The policy samples u unbounded (PPO's log-probs use
 it); the env gets, the model is scored on and the buffer keeps a = action_limit *
-clip(u, -1, 1), the action that was applied (docs/tuning.md#findbox says why it matters).
+clip(u, -1, 1), the action that was applied.
 """
 from __future__ import annotations
 
