@@ -1,5 +1,6 @@
 """What every command-line tool here shares: bad input is one ``error:`` line on stderr and
-exit code 2, decided before anything is written; a long run asked to stop (SIGINT,
+exit code 2, decided before anything is written (the argparse types ``positive_int`` and
+``non_negative_int``, the ``new_output_dir`` check); a long run asked to stop (SIGINT,
 SIGTERM) finishes its current step, saves, says how to continue and exits with 130."""
 from __future__ import annotations
 
@@ -58,18 +59,18 @@ def non_negative_int(text: str) -> int:
     return _bounded_int(text, 0, ">= 0")
 
 
-def new_output_dir(out: Path, flag: str = "--out", occupied: Callable[[Path], str] | None = None) -> Path:
-    """``out`` if a command may write its results there: a new or empty directory, never one
-    holding earlier results. ``occupied(out)`` words the refusal of a non-empty ``out``
-    (default: "exists and is not empty; choose a new directory")."""
+def new_output_dir(out: Path, occupied: Callable[[Path], str] | None = None) -> Path:
+    """``out`` if a command may write its results there (``--out``): a new or empty directory,
+    never one holding earlier results. ``occupied(out)`` words the refusal of a non-empty
+    ``out`` (default: "exists and is not empty; choose a new directory")."""
     for parent in out.parents:
         if parent.exists() and not parent.is_dir():
-            raise UsageError(f"{flag} {out}: {parent} is a file, not a directory")
+            raise UsageError(f"--out {out}: {parent} is a file, not a directory")
     if out.exists() and not out.is_dir():
-        raise UsageError(f"{flag} {out} exists and is not a directory")
+        raise UsageError(f"--out {out} exists and is not a directory")
     if out.is_dir() and any(out.iterdir()):
         why = occupied(out) if occupied else "exists and is not empty; choose a new directory"
-        raise UsageError(f"{flag} {out} {why}")
+        raise UsageError(f"--out {out} {why}")
     return out
 
 

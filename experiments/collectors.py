@@ -8,10 +8,9 @@ kept in the paper's row order. ``register`` adds one, e.g. a new baseline.
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, Any, Callable, Mapping
+from typing import Any, Callable, Mapping
 
-if TYPE_CHECKING:
-    from experiments.run_dir import TrainedRun
+from experiments.run_dir import TrainedRun
 
 # The learned collectors, in the order they are trained (curiosity reuses domain curiosity's warm-up).
 POLICY_METHODS = ("domain_curiosity", "curiosity", "task")

@@ -66,8 +66,8 @@ def new_run_plan(env_name: str, preset: Preset, train_config: TrainConfig, seed:
                  iterations: int | None = None, eval_episodes: int = DEFAULTS["eval_episodes"],
                  eval_steps: int | None = None, checkpoint_every: int = DEFAULTS["checkpoint_every"],
                  seed_group: list[int] | None = None) -> RunPlan:
-    """A new run of ``train_config`` (its method, the preset's TrainConfig resized) into ``out``;
-    ``iterations`` None: the preset's."""
+    """A new run: ``train_config`` (the preset's, for one method and size) trained from seed
+    ``seed`` into ``out``; ``iterations`` None: the preset's."""
     return RunPlan(
         env_name=env_name, preset_name=preset.name, description=preset.description, method=train_config.method,
         seed=seed, iterations=iterations or preset.iterations, eval_episodes=eval_episodes, eval_steps=eval_steps,
