@@ -1,9 +1,9 @@
 """The GPU measurements a release needs, as steps that each fit a time budget.
 
-    python scripts/gpu_session.py OUT [--seconds 570] [--steps NAME ...] [--policies DIR]
+    python scripts/gpu_session.py RESULTS_DIR [--seconds 570] [--steps NAME ...] [--policies DIR]
 
 Runs the steps below in this order, each only if the time it is expected to need is still
-left of ``--seconds``, and packs what each step wrote into ``OUT/<step>.tar.gz`` as soon as
+left of ``--seconds``, and packs what each step wrote into ``RESULTS_DIR/<step>.tar.gz`` as soon as
 it ends (small JSON, figures and lean policy exports; never full checkpoints):
 
   findbox_train  the findbox gpu preset for seeds 0-3 as one vmapped train_step (lean run
@@ -18,7 +18,7 @@ it ends (small JSON, figures and lean policy exports; never full checkpoints):
                  256, 1024, 4096 and 16384 envs
 
 ``--steps`` picks a subset (default: all, in this order). Every command's output goes to
-``OUT/<step>/log.txt``; ``OUT/session.json`` says what ran, for how long and what was skipped.
+``RESULTS_DIR/<step>/log.txt``; ``RESULTS_DIR/session.json`` says what ran, for how long and what was skipped.
 """
 from __future__ import annotations
 
