@@ -1,5 +1,6 @@
 """What every command-line tool here shares: bad input is one ``error:`` line on stderr and
-exit code 2, decided before anything is written; a long run asked to stop (SIGINT,
+exit code 2, decided before anything is written (the argparse types ``positive_int`` and
+``non_negative_int``, the ``new_output_dir`` check); a long run asked to stop (SIGINT,
 SIGTERM) finishes its current step, saves, says how to continue and exits with 130."""
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import importlib
 import io
 import json
 import os
+import re
 import signal
 import sys
 import threading
@@ -31,11 +33,49 @@ class Stopped(Exception):
 
 class ArgumentParser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:  # argparse's own errors: one line, exit code 2
+        # A value our types refuse reads "--flag must be ...", as the planners' checks do.
+        message = re.sub(r"^argument (\S+): (must be )", r"\1 \2", message)
         print(f"error: {message}", file=sys.stderr)
         raise SystemExit(USAGE_ERROR)
 
 
-def _one_line(error: BaseException) -> str:
+def _bounded_int(text: str, low: int, words: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"must be {words}, got {value}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type of a count: an integer >= 1."""
+    return _bounded_int(text, 1, "a positive integer")
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type of an integer >= 0 (a seed, a count that may be zero)."""
+    return _bounded_int(text, 0, ">= 0")
+
+
+def new_output_dir(out: Path, occupied: Callable[[Path], str] | None = None) -> Path:
+    """``out`` if a command may write its results there (``--out``): a new or empty directory,
+    never one holding earlier results. ``occupied(out)`` words the refusal of a non-empty
+    ``out`` (default: "exists and is not empty; choose a new directory")."""
+    for parent in out.parents:
+        if parent.exists() and not parent.is_dir():
+            raise UsageError(f"--out {out}: {parent} is a file, not a directory")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()):
+        why = occupied(out) if occupied else "exists and is not empty; choose a new directory"
+        raise UsageError(f"--out {out} {why}")
+    return out
+
+
+def one_line(error: BaseException) -> str:
+    """The error's message as one line."""
     return " ".join(str(error).split())
 
 
@@ -154,7 +194,7 @@ def run_main(
     try:
         plan = plan_from_args(args)
     except UsageError as error:
-        print(f"error: {_one_line(error)}", file=sys.stderr)
+        print(f"error: {one_line(error)}", file=sys.stderr)
         return USAGE_ERROR
     try:
         if interruptible:
@@ -163,7 +203,7 @@ def run_main(
         else:
             execute(plan)
     except execute_errors as error:
-        print(f"error: {_one_line(error)}", file=sys.stderr)
+        print(f"error: {one_line(error)}", file=sys.stderr)
         return USAGE_ERROR
     except Stopped as stopped:
         print(f"[domcur-jax] {stopped}", file=sys.stderr)
