@@ -171,7 +171,7 @@ def prepare_backend(env_name: str | None) -> None:
 
     try:
         mjx = env_name is not None and envs.env_class(env_name).uses_mjx
-    except (ValueError, ImportError):  # an unknown env: the planner says so
+    except (ValueError, ImportError, RuntimeError):  # an unknown env, or mujoco refusing MUJOCO_GL: the tool says so
         return
     if mjx:
         xla_cpu.use_mjx_flags()

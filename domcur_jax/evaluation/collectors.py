@@ -170,7 +170,7 @@ def collect_policy(env: Any, config: Any, ts: Any, num_episodes: int, key: jax.A
                    batch_size: int | None = None, return_info: bool = False):
     """Episodes of the trained policy in ``ts`` (``config``: its TrainConfig), run as in training
     (stochastic actions; ``method="random"`` gives that config's Gaussian collector)."""
-    from domcur_jax.train import make_collect
+    from domcur_jax.collect import make_collect
 
     batch_size = _default_batch(env, num_episodes, batch_size, batching.resolve(config.env_batching, env))
     collect = jax.jit(make_collect(env, config, batch_size))
