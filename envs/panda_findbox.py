@@ -56,11 +56,9 @@ Choices where the spec is silent
 - Box: infinitely heavy — the limit of "mass large enough that the compliant arm barely
   moves it". It is a MuJoCo mocap body standing on the table, placed at reset through
   ``mjx.Data.mocap_pos`` = (ξ_x, ξ_y, 0.1), so it stays exactly at ξ for the whole episode.
-  A free-joint box of 20 kg was tried first: the arm moved it by < 0.1 mm, but its resting
-  contacts share the constraint solver with the arm, and that alone made contact-free arm
-  transitions differ between two ξ by ~1e-4 rad/s (float32 solver round-off); it also costs
-  6 DoFs and 4 box–table contacts per substep. With the mocap box, transitions without
-  contact are bitwise independent of ξ. No MJX model field is batched: ξ lives entirely in
+  A free box would share the constraint solver with the arm through its resting contacts,
+  and solver round-off would make contact-free arm transitions depend on ξ; with the mocap
+  box they are bitwise independent of ξ (docs/tuning.md#findbox). No MJX model field is batched: ξ lives entirely in
   the state (``mjx.Data``), so plain ``jax.vmap`` / ``jax.lax.map`` over (key, ξ) batches it.
 - Table: the plane z = 0 (the robot's mounting surface); it collides as an infinite plane.
 - No self-collision (robot geoms only touch box and table); links 0–2, the upper arm
@@ -69,9 +67,9 @@ Choices where the spec is silent
 - Inertia: published link masses spread uniformly over each link's capsules, so centres of
   mass and inertia tensors come from the capsule geometry, not the identified tensors.
   Armature 0.1 kg m² per joint (reflected motor inertia; not published). No joint friction.
-- Start state: Franka's "ready" pose q = (0, −π/4, 0, −3π/4, 0, π/2, π/4), q̇ = 0; the
-  tool centre point is then at (0.307, 0, 0.487), 0.09 m from the nearest possible box
-  face. ``init_noise`` (rad, default 0) adds Gaussian noise to it using the reset key.
+- Start state: ``q_init`` (default Franka's "ready" pose q = (0, −π/4, 0, −3π/4, 0, π/2, π/4),
+  tool centre point at (0.307, 0, 0.487); the presets start beside the box range at box
+  height), q̇ = 0. ``init_noise`` (rad, default 0) adds Gaussian noise to it using the reset key.
 - control_cost: Σ a² of the clipped action (before limit shaping), in (rad/s²)².
 - contact_cost: Euclidean norm of each robot–box and robot–table contact force (normal
   and friction, N), summed over contacts and averaged over the substeps of the step.
@@ -81,9 +79,9 @@ Choices where the spec is silent
 - Non-finite physics is not repaired or hidden: the state is returned as MJX computes it
   and the training code masks such episodes (docs/architecture.md, "One iteration"). Ordinary (clipped) actions
   never produce NaN.
-- Solver: Newton, ``solver_iterations`` = 3, ``ls_iterations`` = 4 (6 / 8 before; same
-  trajectories to 1e-5 rad), pyramidal cones, dense Jacobian; ``substeps`` = 4 (physics dt
-  5 ms; 2 substeps drift ~8e-3 rad from 4 over a 2 s free motion, so 4 stay).
+- Solver: Newton, ``solver_iterations`` = 3, ``ls_iterations`` = 4 (within 1e-5 rad of 6 / 8
+  while pushing on box or table), pyramidal cones, dense Jacobian; ``substeps`` = 4 (physics
+  dt 5 ms; 2 substeps drift ~8e-3 rad from 4 over a 2 s free motion).
 - Collision pairs: only the robot geoms in ``colliding_geoms`` (default: forearm, wrist,
   flange and hand, and the forearm side of link 4) against box and table; the elbow geoms
   cannot reach either and carry mass only (12 pairs instead of 16).
@@ -149,8 +147,8 @@ class PandaFindBox(Env):
     box_y_range: tuple[float, float] = (-0.4, 0.4)
     q_init: tuple[float, ...] = READY_POSE
     init_noise: float = 0.0
-    # Newton iterations: 3 / 4 stay within 1e-5 rad of the earlier 6 / 8 while pushing on the
-    # box or the table (tests/test_panda_findbox.py states the tolerances); 2 / 4 did not.
+    # Newton iterations: 3 / 4 stay within 1e-5 rad of 6 / 8 while pushing on the box or the
+    # table (tests/test_panda_findbox.py states the tolerances).
     solver_iterations: int = 3
     ls_iterations: int = 4
     # Robot geoms given collision pairs with box and table; the others only carry mass.
