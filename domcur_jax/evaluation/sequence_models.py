@@ -38,25 +38,29 @@ Shared choices:
   answering the mean xi (benchmarks/RESULTS.md, "The paper's evaluation on findbox"). The
   normalisation statistics use all the given episodes. ``keep_best=False`` returns the last
   update's parameters of the same run (to compare); ``validation_fraction=0`` trains on every
-  episode and returns the last update's parameters.
+  episode and returns the last update's parameters. With ``patience`` set, training stops
+  early once that many checks in a row failed to improve the validation loss by
+  ``min_rel_improvement`` (``early_stopping``; ``steps`` is then the budget and
+  ``Validation.updates_run`` the updates done).
 - Reported errors are weighted means over the evaluation episodes with their dataset weights
   (plain means for the default weights of one).
 """
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 from flax import struct
 
 from domcur_jax.evaluation.dataset import (
     IndependentTransitions, TransitionDataset, transition_arrays, transitions_input, validate,
 )
+from domcur_jax.evaluation.early_stopping import Patience
+from domcur_jax.evaluation.fitting import Validation, fit  # noqa: F401  (Validation: re-exported)
 from domcur_jax.networks import MLP
 from domcur_jax.normalizer import RunningStats
 
@@ -81,6 +85,8 @@ class _SequenceModelConfig:
     validation_fraction: float = 0.2  # of the training episodes, held back to pick the best update
     eval_every: int = 100  # updates between validation losses
     keep_best: bool = True  # False: the last update's parameters (validation still recorded)
+    patience: int | None = None  # stop after this many checks without improvement (None: all ``steps``)
+    min_rel_improvement: float = 0.0  # an improvement must beat the last one by this fraction
 
     def __post_init__(self):
         object.__setattr__(self, "pre_hidden", tuple(self.pre_hidden))
@@ -102,6 +108,8 @@ class _SequenceModelConfig:
             raise ValueError(f"max_grad_norm must be > 0, got {self.max_grad_norm}")
         if not 0.0 <= self.validation_fraction < 1.0:
             raise ValueError(f"validation_fraction must be in [0, 1), got {self.validation_fraction}")
+        if self.patience is not None:
+            Patience(self.patience, self.min_rel_improvement)  # raises on nonsense
 
 
 @dataclasses.dataclass(frozen=True)
@@ -168,15 +176,6 @@ class NextStatePredictor(nn.Module):
 
 
 @struct.dataclass
-class Validation:
-    """Which update's parameters were kept (see "Model selection" above)."""
-
-    steps: jax.Array  # (K,) updates done when each validation loss was taken; empty without validation
-    losses: jax.Array  # (K,) the validation losses
-    best_step: int = struct.field(pytree_node=False)  # updates behind the returned parameters
-
-
-@struct.dataclass
 class TrainedIdentifier:
     params: Any
     input_stats: RunningStats  # of transitions_input on the training split
@@ -222,85 +221,6 @@ def _weighted_mean(per_episode: jax.Array, weights: jax.Array) -> jax.Array:
     return jnp.sum(weights * per_episode) / jnp.maximum(jnp.sum(weights), 1e-12)
 
 
-def _holdout(n: int, config: Any) -> tuple[np.ndarray, np.ndarray]:
-    """(fit, validation) episode indices: ``validation_fraction`` of n, at least one each."""
-    if config.validation_fraction == 0 or n < 2:
-        return np.arange(n), np.arange(0)
-    count = min(max(int(round(config.validation_fraction * n)), 1), n - 1)
-    order = np.random.default_rng(config.seed).permutation(n)
-    return np.sort(order[count:]), np.sort(order[:count])
-
-
-def _fit(
-    loss_fn: Callable[[Any, tuple, jax.Array, jax.Array | None], jax.Array],
-    params: Any,
-    data: tuple,
-    weights: jax.Array,
-    config: Any,
-    key: jax.Array,
-    progress: bool,
-    desc: str,
-) -> tuple[Any, np.ndarray, Validation]:
-    """``config.steps`` jitted minibatch updates of ``loss_fn(params, batch, weights, key)``
-    (``key=None``: evaluation, no input noise) on all but the validation episodes; returns the
-    parameters of the update with the lowest validation loss (the last ones if not ``keep_best``)."""
-    from tqdm import tqdm
-
-    tx = optax.chain(
-        optax.clip_by_global_norm(config.max_grad_norm),
-        optax.adamw(config.learning_rate, weight_decay=config.weight_decay),
-    )
-    fit_idx, val_idx = _holdout(int(weights.shape[0]), config)
-    take = lambda index: (jax.tree.map(lambda x: x[index], data), weights[index])  # noqa: E731
-    (data, weights), (val_data, val_weights) = take(fit_idx), take(val_idx)
-    n = int(weights.shape[0])
-    b = min(config.batch_size, n)
-
-    @jax.jit
-    def update(params, opt_state, key, data, weights):
-        k_batch, k_noise = jax.random.split(key)
-        idx = jax.random.choice(k_batch, n, (b,), replace=False) if b < n else jnp.arange(n)
-        batch = jax.tree.map(lambda x: x[idx], data)
-        loss, grads = jax.value_and_grad(loss_fn)(params, batch, weights[idx], k_noise)
-        updates, opt_state = tx.update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), opt_state, loss
-
-    # The validation set is an argument, not a closed-over constant baked into the program.
-    validation_loss = jax.jit(lambda params, data, weights: loss_fn(params, data, weights, None))
-    best = (np.inf, 0, params)
-    val_steps, val_losses = [], []
-
-    def check(step: int, params: Any) -> None:
-        nonlocal best
-        loss = float(validation_loss(params, val_data, val_weights))
-        val_steps.append(step)
-        val_losses.append(loss)
-        if loss < best[0]:  # NaN never wins
-            best = (loss, step, params)
-
-    opt_state = tx.init(params)
-    losses = []
-    validating = val_idx.size > 0
-    if validating:
-        check(0, params)
-    with tqdm(total=config.steps, desc=desc, disable=not progress, dynamic_ncols=True) as bar:
-        for step in range(config.steps):
-            params, opt_state, loss = update(params, opt_state, jax.random.fold_in(key, step), data, weights)
-            losses.append(loss)
-            done = step + 1
-            if validating and (done % config.eval_every == 0 or done == config.steps):
-                check(done, params)
-            if progress and (step % 50 == 0 or step == config.steps - 1):
-                bar.set_postfix(loss=f"{float(loss):.4f}")
-            bar.update(1)
-    if validating and config.keep_best:
-        _, best_step, params = best
-    else:
-        best_step = config.steps
-    validation = Validation(jnp.asarray(val_steps, jnp.int32), jnp.asarray(val_losses, jnp.float32), best_step)
-    return params, np.asarray(jax.device_get(jnp.stack(losses))), validation
-
-
 def train_identifier(
     train_ds: Episodes, config: IdentifierConfig = IdentifierConfig(), progress: bool = False
 ) -> TrainedIdentifier:
@@ -322,7 +242,7 @@ def train_identifier(
         err = jnp.sum((net.apply(params, x) - target[:, None]) ** 2, axis=-1)  # (B, T)
         return _weighted_mean(jnp.mean(err, axis=1), w)
 
-    params, losses, validation = _fit(loss_fn, params, data, weights, config, key_train, progress, "identify")
+    params, losses, validation = fit(loss_fn, params, data, weights, config, key_train, progress, "identify")
     return TrainedIdentifier(params, input_stats, xi_stats, losses, validation, config, int(xi.shape[1]))
 
 
@@ -361,7 +281,7 @@ def train_next_state(
         err = jnp.mean((net.apply(params, transitions, state_action) - target) ** 2, axis=-1)  # (B, T)
         return _weighted_mean(jnp.mean(err, axis=1), w)
 
-    params, losses, validation = _fit(loss_fn, params, data, weights, config, key_train, progress, "next-state")
+    params, losses, validation = fit(loss_fn, params, data, weights, config, key_train, progress, "next-state")
     return TrainedNextState(params, *stats, losses, validation, config, obs_size)
 
 
