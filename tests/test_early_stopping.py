@@ -109,3 +109,17 @@ def test_the_identifier_stops_early_on_data_without_information():
     v = trained.validation
     assert v.updates_run < 1000 and trained.losses.size == v.updates_run
     assert v.best_step == int(np.asarray(v.steps)[np.argmin(np.asarray(v.losses))])
+
+
+def test_a_plateau_with_a_decay_left_goes_on_from_the_best_with_a_smaller_step():
+    config = _scalar_case()[3]
+    _, _, plain = _run(config)
+    params, losses, v = _run(dataclasses.replace(config, lr_decays=1, lr_decay_factor=0.1))
+    assert v.decayed_at == (plain.updates_run,) and plain.decayed_at == ()
+    assert plain.updates_run < v.updates_run == losses.size < config.steps
+    assert float(np.min(v.losses)) <= float(np.min(plain.losses))
+    # training went on from the best check's p (not from the overshoot at the stop), with
+    # small steps: the next check is back near the best loss, far below the stopping one
+    steps, val = np.asarray(v.steps), np.asarray(v.losses)
+    stop = int(np.flatnonzero(steps == plain.updates_run)[0])
+    assert val[stop + 1] < 0.5 * val[stop] and val[stop + 1] < 2 * float(np.min(plain.losses)) + 1e-4

@@ -26,6 +26,7 @@ class Validation:
     losses: jax.Array  # (K,) the validation losses
     best_step: int = struct.field(pytree_node=False)  # updates behind the returned parameters
     updates_run: int = struct.field(pytree_node=False, default=0)  # updates done before stopping
+    decayed_at: tuple[int, ...] = struct.field(pytree_node=False, default=())  # updates at each lr decay
 
 
 def holdout(n: int, config: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -60,12 +61,14 @@ def fit(
     Returns (parameters of the check with the lowest validation loss -- the last update's if
     ``config.keep_best`` is False or there is no validation split --, the training loss of every
     update run, the ``Validation``). With ``config.patience`` set, training stops at the check
-    where ``early_stopping.Patience`` fires."""
+    where ``early_stopping.Patience`` fires -- unless ``config.lr_decays`` are left: then the
+    learning rate is multiplied by ``config.lr_decay_factor``, training goes on from the kept
+    (best) parameters and the patience count restarts."""
     from tqdm import tqdm
 
     tx = optax.chain(
         optax.clip_by_global_norm(config.max_grad_norm),
-        optax.adamw(config.learning_rate, weight_decay=config.weight_decay),
+        optax.inject_hyperparams(optax.adamw)(learning_rate=config.learning_rate, weight_decay=config.weight_decay),
     )
     fit_idx, val_idx = holdout(int(weights.shape[0]), config)
     take = lambda index: (jax.tree.map(lambda x: x[index], data), weights[index])  # noqa: E731
@@ -99,12 +102,17 @@ def fit(
             kept_params = params
         return stop
 
+    def with_learning_rate(opt_state, factor: float):
+        clip_state, adam_state = opt_state
+        hyper = dict(adam_state.hyperparams, learning_rate=adam_state.hyperparams["learning_rate"] * factor)
+        return clip_state, adam_state._replace(hyperparams=hyper)
+
     opt_state = tx.init(params)
     losses = []
     validating = val_idx.size > 0
     if validating:
         check(0, params)
-    done = 0
+    done, decayed_at = 0, []
     with tqdm(total=config.steps, desc=desc, disable=not progress, dynamic_ncols=True) as bar:
         for step in range(config.steps):
             params, opt_state, loss = update(params, opt_state, jax.random.fold_in(key, step), data, weights)
@@ -115,12 +123,17 @@ def fit(
             bar.update(1)
             if validating and (done % config.eval_every == 0 or done == config.steps):
                 if check(done, params):
-                    break
+                    if len(decayed_at) == config.lr_decays:
+                        break
+                    # a plateau with decays left: go on from the best check with a smaller step
+                    decayed_at.append(done)
+                    params, opt_state = kept_params, with_learning_rate(opt_state, config.lr_decay_factor)
+                    tracker.checks_without_improvement = 0
     if validating and config.keep_best:
         # kept_params stays the initial parameters if every validation loss was NaN
         params, best_step = kept_params, (val_steps[tracker.best_index] if tracker.best_index >= 0 else 0)
     else:
         best_step = done
     validation = Validation(jnp.asarray(val_steps, jnp.int32), jnp.asarray(val_losses, jnp.float32), best_step,
-                            done)
+                            done, tuple(decayed_at))
     return params, np.asarray(jax.device_get(jnp.stack(losses))), validation

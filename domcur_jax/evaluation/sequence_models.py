@@ -41,7 +41,9 @@ Shared choices:
   episode and returns the last update's parameters. With ``patience`` set, training stops
   early once that many checks in a row failed to improve the validation loss by
   ``min_rel_improvement`` (``early_stopping``; ``steps`` is then the budget and
-  ``Validation.updates_run`` the updates done).
+  ``Validation.updates_run`` the updates done); with ``lr_decays`` left, a plateau instead
+  multiplies the learning rate by ``lr_decay_factor`` and training goes on from the best
+  check (``Validation.decayed_at``).
 - Reported errors are weighted means over the evaluation episodes with their dataset weights
   (plain means for the default weights of one).
 """
@@ -87,6 +89,8 @@ class _SequenceModelConfig:
     keep_best: bool = True  # False: the last update's parameters (validation still recorded)
     patience: int | None = None  # stop after this many checks without improvement (None: all ``steps``)
     min_rel_improvement: float = 0.0  # an improvement must beat the last one by this fraction
+    lr_decays: int = 0  # plateaus met by a smaller learning rate before stopping (needs patience)
+    lr_decay_factor: float = 0.1
 
     def __post_init__(self):
         object.__setattr__(self, "pre_hidden", tuple(self.pre_hidden))
@@ -110,6 +114,10 @@ class _SequenceModelConfig:
             raise ValueError(f"validation_fraction must be in [0, 1), got {self.validation_fraction}")
         if self.patience is not None:
             Patience(self.patience, self.min_rel_improvement)  # raises on nonsense
+        if not isinstance(self.lr_decays, int) or self.lr_decays < 0:
+            raise ValueError(f"lr_decays must be a non-negative integer, got {self.lr_decays!r}")
+        if not 0.0 < self.lr_decay_factor < 1.0:
+            raise ValueError(f"lr_decay_factor must be in (0, 1), got {self.lr_decay_factor}")
 
 
 @dataclasses.dataclass(frozen=True)
