@@ -11,12 +11,14 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from experiments.collector_registry import Collect
-from experiments.eval_settings import TRAIN_FRACTION, Protocol
+from experiments.eval_settings import CONTEXT_TABLE2_ENVS, TRAIN_FRACTION, Protocol
 
 # Per collector, one value per seed, in results.json's order.
 METRICS = ("xi_error_after", "mean_guess_error", "xi_error_vs_t", "next_state_error_after",
            "next_state_error_vs_t", "bayes_loglik", "bayes_loglik_episode_std", "final_identifier_loss",
-           "final_next_state_loss", "identifier_best_step", "next_state_best_step")
+           "final_next_state_loss", "identifier_best_step", "next_state_best_step", "identifier_updates_run",
+           "next_state_updates_run", "identifier_validation", "next_state_validation", "next_state_curve_lengths",
+           "next_state_error_by_dim", "next_state_error_by_region")
 PHASES = ("collect_s", "bayes_s", "identifier_s", "next_state_s")
 
 
@@ -77,6 +79,29 @@ def trajectory_figure(env_name: str, env: Any, label: str, data, info, path: Pat
         plots.findbox_ee_paths(env, view, path, title=f"{title} (x: first box contact)")
 
 
+def validation_curve(validation) -> dict[str, list]:
+    """A model's validation checks as JSON lists: updates done and the loss at each."""
+    import numpy as np
+
+    return {"steps": [int(x) for x in np.asarray(validation.steps)],
+            "losses": [float(x) for x in np.asarray(validation.losses)]}
+
+
+def spots_table2_record(env: Any, train, held, config, seed: int, after: int) -> dict[str, Any]:
+    """Table II's metrics of one collector on spots (``domcur_jax.evaluation.spots_table2``)."""
+    from domcur_jax.evaluation import context_prediction as cp
+    from domcur_jax.evaluation import spots_table2
+
+    fields = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
+    r = spots_table2.evaluate_collector(env, train, held, cp.ContextPredictionConfig(**fields), seed,
+                                        spots_table2.Table2Settings(after=after))
+    return {"next_state_error_after": r["error_after"], "next_state_error_vs_t": r["error_vs_n"],
+            "next_state_curve_lengths": r["curve_lengths"], "next_state_error_by_dim": r["error_by_dim"],
+            "next_state_error_by_region": r["error_by_region"], "next_state_best_step": r["best_step"],
+            "next_state_updates_run": r["updates_run"],
+            "next_state_validation": {"steps": r["validation_steps"], "losses": r["validation_losses"]}}
+
+
 def evaluate_seed(seed: int, protocol: Protocol, env: Any, collect: Mapping[str, Collect],
                   labels: Mapping[str, str], bar: Any, figures: Path | None = None) -> SeedResult:
     """Seed ``seed`` of the evaluation; ``bar`` is a tqdm bar advanced once per task, ``figures``
@@ -121,10 +146,13 @@ def evaluate_seed(seed: int, protocol: Protocol, env: Any, collect: Mapping[str,
         splits[name] = split(d, TRAIN_FRACTION, jax.random.fold_in(jax.random.PRNGKey(seed), 1000 + i))
     ref_test = splits[protocol.reference][1]
     common = sm.delta_statistics(truncate(data[protocol.reference], s.sequence_steps))
-    id_config = sm.IdentifierConfig(steps=s.identifier_steps, batch_size=s.batch_size, seed=seed,
-                                    learning_rate=s.identifier_lr, input_noise=s.identifier_noise)
+    stopping = dict(eval_every=s.eval_every, min_rel_improvement=s.min_rel_improvement, lr_decays=s.lr_decays,
+                    lr_decay_factor=s.lr_decay_factor)
+    id_config = sm.IdentifierConfig(steps=s.identifier_steps, batch_size=s.identifier_batch_size or s.batch_size,
+                                    seed=seed, learning_rate=s.identifier_lr, input_noise=s.identifier_noise,
+                                    patience=s.identifier_patience, **stopping)
     ns_config = sm.NextStateConfig(steps=s.next_state_steps, batch_size=s.batch_size, seed=seed,
-                                   learning_rate=s.next_state_lr)
+                                   learning_rate=s.next_state_lr, patience=s.next_state_patience, **stopping)
     for name in protocol.collectors:
         train, held = splits[name]
         rec = per[name]
@@ -136,6 +164,12 @@ def evaluate_seed(seed: int, protocol: Protocol, env: Any, collect: Mapping[str,
             rec["mean_guess_error"] = sm.mean_prediction_error(train, held)
             rec["final_identifier_loss"] = float(np.mean(np.asarray(ident.losses)[-20:]))
             rec["identifier_best_step"] = ident.validation.best_step
+            rec["identifier_updates_run"] = ident.validation.updates_run
+            rec["identifier_validation"] = validation_curve(ident.validation)
+        if protocol.env_name in CONTEXT_TABLE2_ENVS:  # Table II: adapt on this collector, predict Uniform
+            with task(f"next-state model on {name}", "next_state_s"):
+                rec.update(spots_table2_record(env, train, held, ns_config, seed, protocol.pred_after))
+            continue
         with task(f"next-state model on {name}", "next_state_s"):
             model = sm.train_next_state(train, ns_config)
             curve = np.asarray(sm.next_state_error(model, ref_test, common, protocol.dims))
@@ -143,4 +177,6 @@ def evaluate_seed(seed: int, protocol: Protocol, env: Any, collect: Mapping[str,
             rec["next_state_error_after"] = sm.prediction_error_after(curve, protocol.pred_after)
             rec["final_next_state_loss"] = float(np.mean(np.asarray(model.losses)[-20:]))
             rec["next_state_best_step"] = model.validation.best_step
+            rec["next_state_updates_run"] = model.validation.updates_run
+            rec["next_state_validation"] = validation_curve(model.validation)
     return SeedResult(per_collector=per, seconds=seconds)

@@ -10,6 +10,7 @@ import dataclasses
 TRAIN_FRACTION = 0.8  # of each collector's episodes train the models; the rest are held out
 PREDICTION_AFTER = 50  # observed samples before the Table II next-state error
 XI_ERROR_AFTER = {"spots": 50, "fetchslide": 50, "findbox": 200, "scene": 50}  # samples before the Table I xi error
+CONTEXT_TABLE2_ENVS = ("spots",)  # Table II adapts on the collector's data, predicts reference transitions
 PAPER_ENV_NAMES = {"spots": "SpotsAndHoneypots", "fetchslide": "FetchSlide", "findbox": "PandaFindBox",
                    "scene": "Scene"}
 
@@ -28,6 +29,13 @@ class EvalSettings:
     identifier_lr: float = 3e-3
     next_state_lr: float = 1e-3
     identifier_noise: float = 0.0  # IdentifierConfig.input_noise (normalised units)
+    identifier_batch_size: int | None = None  # episodes per identifier update (None: batch_size)
+    identifier_patience: int | None = None  # validation checks without improvement before stopping (None: never)
+    next_state_patience: int | None = None
+    eval_every: int = 100  # updates between validation checks
+    min_rel_improvement: float = 0.0  # of the validation loss, for a check to count as an improvement
+    lr_decays: int = 0  # plateaus met by a smaller learning rate before stopping
+    lr_decay_factor: float = 0.3  # of the learning rate at each of them
 
 
 def default_settings(env_name: str, preset: str) -> EvalSettings:
@@ -36,8 +44,10 @@ def default_settings(env_name: str, preset: str) -> EvalSettings:
         if gpu:
             return EvalSettings(episodes=8000, seeds=3, episode_length=500, sequence_steps=100,
                                 identifier_steps=3000, next_state_steps=2000, batch_size=256)
-        return EvalSettings(episodes=4800, seeds=2, episode_length=500, sequence_steps=100,
-                            identifier_steps=2000, next_state_steps=1000, batch_size=64)
+        return EvalSettings(episodes=16000, seeds=2, episode_length=500, sequence_steps=60,
+                            identifier_steps=8000, next_state_steps=6000, batch_size=64,
+                            identifier_patience=3, next_state_patience=2, eval_every=200,
+                            min_rel_improvement=0.005, lr_decays=2)
     if env_name == "fetchslide":
         # The paper regularises the friction identifier with small Gaussian noise on the state
         # (variance 4e-4); here 0.02 std on the normalised inputs.

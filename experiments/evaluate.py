@@ -20,21 +20,32 @@ What it does
    - the xi identifier (3 FC -> LSTM(8) -> 3 FC) is trained on its train split and scored on its
      held-out split: Table I = mean ||xi_hat - xi|| after 50 samples (spots, fetchslide) or 200
      (findbox), and the error-vs-t curve;
-   - the LSTM next-state model is trained on its train split and tested on the *reference*
-     collector's held-out split (spots: Uniform; fetchslide: the task policy; findbox: reach into
-     the box): Table II = mean squared error of Delta s after 50 observed samples, in the units of
-     the reference data's Delta s statistics (``delta_statistics`` of the seed's reference data,
-     one scale for every collector). FetchSlide scores the puck's position and velocity only (the
-     paper: friction moves nothing else); spots and findbox every state dimension.
-   - both sequence models stop early: they keep the parameters of the update with the lowest
-     loss on 20 % of their train split's episodes, held back from training (``sequence_models``,
-     "Model selection"); the tables' "updates kept" column and ``results.json``
-     (``updates_kept``, ``per_collector.*_best_step``) give that update count per seed;
+   - Table II, spots (the paper's definition; ``domcur_jax.evaluation.spots_table2``): an LSTM
+     model adapts on the first n transitions of the collector's episode and predicts Uniform
+     transitions drawn in that episode's domain; it is trained so on the train split (32 Uniform
+     targets per episode) and scored on the held-out episodes (64 each): Table II = squared
+     error of s' in the env's units, summed over x, y and alpha, after n = 50, with its curve
+     over n, per state dimension and per region (``next_state_error_by_region.png``).
+   - Table II, other envs: the LSTM next-state model is trained on its train split and tested
+     on the *reference* collector's held-out split (fetchslide: the task policy; findbox: reach
+     into the box), whose own transitions are its context: mean squared error of Delta s after
+     50 observed samples, in the units of the reference data's Delta s statistics
+     (``delta_statistics``, one scale for every collector). FetchSlide scores the puck's
+     position and velocity only (the paper: friction moves nothing else); findbox every state
+     dimension.
+   - both sequence models keep the parameters of the check with the lowest loss on 20 % of
+     their train split's episodes, held back from training, and stop once ``patience`` checks
+     in a row improved it by less than ``min_rel_improvement`` (``early_stopping``; the
+     preset's update count is then a budget). The tables' "updates kept" column and
+     ``results.json`` (``updates_kept``, ``updates_run``, ``per_collector.*_best_step``,
+     ``*_updates_run``, ``*_validation``) give the counts and curves per seed, and
+     ``validation_curves.png`` draws them;
    - spots only: the exact Bayes posterior (``bayes_spots``) gives mean log p(xi_true | first n
      transitions), n in {10, 20, 50, 100, 200, 500}, on 500-step episodes.
 3. **Outputs** in OUT: ``table1_xi_error.{md,csv}``, ``table2_next_state.{md,csv}`` (mean ± std
    over seeds, std with ddof=1, 0 for one seed, and every seed's value in the CSV),
    ``bayes_loglik.{png,csv}`` (spots), ``xi_error_vs_t.png``, ``next_state_error_vs_t.png``,
+   ``validation_curves.png``, ``next_state_error_by_region.png`` (spots),
    ``trajectories_<collector>.png`` (first seed), ``results.json`` (settings, every number, all
    curves per seed, timings) and ``runs/`` when policies were trained here.
 
@@ -49,14 +60,16 @@ Collectors (``--collectors`` picks a subset; the reference is required)
 Defaults and why
 ----------------
 The cpu preset must fit ``--env spots`` in <= 30 min on 2 CPU cores *including* training the two
-policies (what it costs: benchmarks/RESULTS.md, "The paper's evaluation on spots"). Per
-collector and seed: 4800 episodes (3840 train / 960 held-out) of 500 steps (the Bayes figure
-needs n = 500); collecting is cheap, and with ~1000 episodes the identifier overfitted, whereas
-the cost of an update does not grow with the data. The sequence models see only the **first
-100 transitions** of every episode (the tables need 50; an LSTM update costs ~T): identifier
-2000 updates (lr 3e-3; with 1500 the held-out best came at the last checks), next-state model
-1000 updates (lr 1e-3; 3e-3 made models trained on narrow data extrapolate worse), 64 episodes
-each, 2 seeds. The gpu preset: 8000 episodes, the first 100 transitions, 3000 / 2000 updates of
+policies (what it costs: benchmarks/RESULTS.md). Per collector and seed: 16000 episodes (12800
+train / 3200 held-out) of 500 steps (the Bayes figure needs n = 500); collecting is cheap and the
+cost of an update does not grow with the data, whereas with 4800 episodes the identifiers of
+Uniform and domain curiosity plateaued at 3.2 / 0.89 (16000: 3.1 / 0.66). The sequence models
+see only the **first 60 transitions** of every episode (the tables need 50; an LSTM update
+costs ~T). Both train on 64 episodes per update until the validation loss (checked every 200
+updates) has improved by less than 0.5 % over 3 checks, twice continuing from the best check
+with 0.3x the learning rate, then keep the best check (budgets: identifier 8000 updates at lr
+3e-3, next-state model 6000 at lr 1e-3; 3e-3 made models trained on narrow data extrapolate
+worse), 2 seeds. The gpu preset: 8000 episodes, the first 100 transitions, 3000 / 2000 updates of
 256 episodes, 3 seeds (the LSTMs are sequential in T, so a GPU mostly buys the larger batch).
 fetchslide and findbox on the cpu preset are smoke-scale (64 / 16 episodes, 300 / 200 updates):
 their numbers mean nothing; use a GPU. ``--episodes``, ``--evaluator-steps`` (both models'
@@ -91,8 +104,8 @@ from experiments import collector_registry as registry
 from experiments import tables
 from experiments.cli import ArgumentParser, UsageError, run_main
 from experiments.eval_settings import (
-    PAPER_ENV_NAMES, PREDICTION_AFTER, TRAIN_FRACTION, XI_ERROR_AFTER, EvalSettings, Protocol, default_settings,
-    make_protocol, scene_settings,
+    CONTEXT_TABLE2_ENVS, PAPER_ENV_NAMES, PREDICTION_AFTER, TRAIN_FRACTION, XI_ERROR_AFTER, EvalSettings, Protocol,
+    default_settings, make_protocol, scene_settings,
 )
 from experiments import runs_io
 from experiments.runs_io import PolicyRun, load_policy, read_run
@@ -351,29 +364,46 @@ def write_outputs(plan: Plan, protocol: Protocol, labels: dict[str, str], per: d
         plan.out / "table1_xi_error", f"Table I: xi prediction error after {xi_after} samples",
         f"{env_title}", rows1, "xi_error_after", xi_after,
         note=f"held-out episodes ({1 - TRAIN_FRACTION:.0%}); identifier trained on the first {s.sequence_steps} "
-             f"transitions of {round(TRAIN_FRACTION * s.episodes)} episodes, {s.identifier_steps} updates, keeping "
-             f"the best on a validation split",
+             f"transitions of {round(TRAIN_FRACTION * s.episodes)} episodes, at most {s.identifier_steps} updates "
+             f"(early stopping{'' if s.identifier_patience else ': off'}), keeping the best on a validation split",
         kept={n: per[n]["identifier_best_step"] for n in names}, kept_of=s.identifier_steps)
     rows2 = [(n, labels[n] + (" (reference)" if n == reference and "reference" not in labels[n] else ""),
               per[n]["next_state_error_after"]) for n in names]
     dims_note = "puck position and velocity" if protocol.dims else "all state dimensions"
+    context_table2 = plan.env_name in CONTEXT_TABLE2_ENVS
+    table2_note = (f"the model adapts on {pred_after} transitions of each held-out episode of the collector and "
+                   f"predicts Uniform transitions in that episode's domain; squared error of s' in the env's units, "
+                   f"summed over x, y and alpha" if context_table2 else
+                   f"tested on the {labels[reference]} held-out data; squared error of Delta s in units of the "
+                   f"reference data's Delta s std, mean over {dims_note}")
     table2 = tables.write_table(
         plan.out / "table2_next_state",
         f"Table II: next-state prediction error after observing {pred_after} samples",
         f"{env_title}", rows2, "next_state_error_after", pred_after,
-        note=f"tested on the {labels[reference]} held-out data; squared error of Delta s in units of the reference "
-             f"data's Delta s std, mean over {dims_note}",
+        note=table2_note,
         kept={n: per[n]["next_state_best_step"] for n in names}, kept_of=s.next_state_steps)
     markdown = [table1, table2]
     curves_xi = {labels[n]: (np.arange(1, s.sequence_steps + 1), *_curve_stats(per[n]["xi_error_vs_t"])) for n in names}
     plots.error_curves(curves_xi, plan.out / "xi_error_vs_t.png", "transitions seen", "mean ||xi_hat - xi||",
                        title=f"{env_title}: xi identification (held-out, mean ± std over seeds)",
                        baseline=float(np.mean(guess)), baseline_label="guess the mean xi", mark=xi_after)
-    curves_ns = {labels[n]: (np.arange(s.sequence_steps), *_curve_stats(per[n]["next_state_error_vs_t"]))
-                 for n in names}
+    curves_ns = {labels[n]: (per[n]["next_state_curve_lengths"][0] if context_table2 else np.arange(s.sequence_steps),
+                             *_curve_stats(per[n]["next_state_error_vs_t"])) for n in names}
     plots.error_curves(curves_ns, plan.out / "next_state_error_vs_t.png", "transitions observed",
-                       "next-state error (reference units)", logy=True, mark=pred_after,
-                       title=f"{env_title}: next-state error on the {labels[reference]} data")
+                       "next-state error (env units)" if context_table2 else "next-state error (reference units)",
+                       logy=True, mark=pred_after, title=f"{env_title}: next-state error on the {labels[reference]} data")
+    plots.validation_curves(
+        {"xi identifier": {labels[n]: [(v["steps"], v["losses"]) for v in per[n]["identifier_validation"]] for n in names},
+         "next-state model": {labels[n]: [(v["steps"], v["losses"]) for v in per[n]["next_state_validation"]]
+                              for n in names}},
+        plan.out / "validation_curves.png", title=f"{env_title}: validation loss per collector (one line per seed)")
+    if context_table2:
+        plots.region_errors({labels[n]: {r: float(np.mean([seed[r]["contribution"] for seed in
+                                                              per[n]["next_state_error_by_region"]]))
+                                         for r in per[n]["next_state_error_by_region"][0]} for n in names},
+                            plan.out / "next_state_error_by_region.png",
+                            title=f"{env_title}: Table II error by region of the Uniform test transition "
+                                  f"(mean over seeds)")
     bayes_ns = list(protocol.bayes_ns)
     if bayes_ns:
         curves_b = {labels[n]: (bayes_ns, *_curve_stats(per[n]["bayes_loglik"])) for n in names}
@@ -394,10 +424,12 @@ def write_outputs(plan: Plan, protocol: Protocol, labels: dict[str, str], per: d
                          "iteration": int(jax.device_get(p.ts.iteration))} for m, p in plan.policies.items()},
         "notes": plan.notes,
         "table1": {n: dict(zip(("mean", "std"), tables.spread(v)), values=v,
-                           **({"updates_kept": per[n]["identifier_best_step"]} if n in per else {}))
+                           **({"updates_kept": per[n]["identifier_best_step"],
+                               "updates_run": per[n]["identifier_updates_run"]} if n in per else {}))
                    for n, _, v in rows1},
         "table2": {n: dict(zip(("mean", "std"), tables.spread(v)), values=v,
-                           updates_kept=per[n]["next_state_best_step"]) for n, _, v in rows2},
+                           updates_kept=per[n]["next_state_best_step"],
+                           updates_run=per[n]["next_state_updates_run"]) for n, _, v in rows2},
         "per_collector": per, "timings": timings, "scene": plan.scene,
         "backend": jax.default_backend(), "jax_version": jax.__version__,
     }

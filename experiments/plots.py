@@ -208,3 +208,45 @@ def error_curves(curves: dict, path: str | Path, xlabel: str, ylabel: str, title
     ax.set_title(title)
     ax.legend(fontsize=7, loc="best")
     return _save(fig, path)
+
+
+def validation_curves(panels: dict[str, dict[str, list]], path: str | Path, title: str = "") -> Path:
+    """One panel per model kind {panel title: {label: [(steps, losses) per seed]}}: each
+    collector's validation loss against updates, one line per seed, the first seed labelled."""
+    fig, axes = plt.subplots(1, len(panels), figsize=(6.2 * len(panels), 4.5), squeeze=False)
+    for ax, (panel, curves) in zip(axes[0], panels.items()):
+        for i, (label, seeds) in enumerate(curves.items()):
+            for k, (steps, losses) in enumerate(seeds):
+                ax.plot(steps, losses, color=f"C{i}", lw=1.0, alpha=1.0 if k == 0 else 0.5,
+                        label=label if k == 0 else None)
+        ax.set_yscale("log")
+        ax.set_xlabel("updates")
+        ax.set_ylabel("validation loss (normalised units)")
+        ax.set_title(panel)
+        ax.legend(fontsize=7, loc="best")
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def region_errors(bars: dict[str, dict[str, float]], path: str | Path, title: str = "",
+                  ylabel: str = "contribution to the mean squared error") -> Path:
+    """Stacked bars, one per collector {label: {region: contribution}}: how much of each
+    collector's error comes from each region (the stack's height is the overall error)."""
+    labels = list(bars)
+    regions = list(next(iter(bars.values()))) if bars else []
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * len(labels) + 3), 4.8))
+    bottom = np.zeros(len(labels))
+    colours = {"spot 0": SPOT_COLOURS[0], "spot 1": SPOT_COLOURS[1], "spot 2": SPOT_COLOURS[2],
+               "honeypot": "gold", "wall": "tab:gray", "elsewhere": "tab:blue"}
+    for j, region in enumerate(regions):
+        values = np.array([bars[label][region] for label in labels])
+        ax.bar(np.arange(len(labels)), values, bottom=bottom, color=colours.get(region, f"C{j}"), label=region)
+        bottom += values
+    for x, total in enumerate(bottom):
+        ax.text(x, total, f"{total:.3g}", ha="center", va="bottom", fontsize=7)
+    ax.set_xticks(np.arange(len(labels)))
+    ax.set_xticklabels(labels, rotation=30, ha="right", fontsize=8)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    return _save(fig, path)

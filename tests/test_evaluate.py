@@ -157,7 +157,7 @@ def test_end_to_end_spots_writes_tables_figures_and_results(evaluated):
     names = [n for n, _ in evaluate.COLLECTORS["spots"]]
     for name in ["table1_xi_error.md", "table1_xi_error.csv", "table2_next_state.md", "table2_next_state.csv",
                  "bayes_loglik.png", "bayes_loglik.csv", "xi_error_vs_t.png", "next_state_error_vs_t.png",
-                 "results.json"] + [f"trajectories_{n}.png" for n in names]:
+                 "validation_curves.png", "next_state_error_by_region.png", "results.json"] + [f"trajectories_{n}.png" for n in names]:
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     for method in ("domain_curiosity", "curiosity"):  # trained here, once
         assert (out / "runs" / f"spots-{method}" / "config.json").is_file()
@@ -177,9 +177,21 @@ def test_end_to_end_spots_writes_tables_figures_and_results(evaluated):
     for name in names:
         rec = results["per_collector"][name]
         assert len(rec["xi_error_after"]) == 2 and all(math.isfinite(v) for v in rec["xi_error_after"])
-        assert np.shape(rec["xi_error_vs_t"]) == (2, 100) and np.shape(rec["next_state_error_vs_t"]) == (2, 100)
+        assert np.shape(rec["xi_error_vs_t"]) == (2, 100) and np.shape(rec["next_state_error_vs_t"]) == (2, 14)
         assert rec["xi_error_after"][0] == rec["xi_error_vs_t"][0][49]
-        assert rec["next_state_error_after"][1] == rec["next_state_error_vs_t"][1][50]
+        # Table II: after adapting on 50 of the collector's transitions (the curve's lengths are recorded)
+        lengths = rec["next_state_curve_lengths"][1]
+        assert lengths[0] == 0 and lengths[-1] == 100
+        assert rec["next_state_error_after"][1] == rec["next_state_error_vs_t"][1][lengths.index(50)]
+        by_region = rec["next_state_error_by_region"][0]
+        assert sum(r["share"] for r in by_region.values()) == pytest.approx(1.0)
+        assert sum(r["contribution"] for r in by_region.values()) == pytest.approx(rec["next_state_error_after"][0])
+        assert sum(rec["next_state_error_by_dim"][0]) == pytest.approx(rec["next_state_error_after"][0])
+        # the validation curves of both models and the updates they ran
+        for model in ("identifier", "next_state"):
+            v = rec[f"{model}_validation"][0]
+            assert v["steps"][0] == 0 and v["steps"][-1] == rec[f"{model}_updates_run"][0] == 3
+            assert len(v["losses"]) == len(v["steps"])
         assert np.shape(rec["bayes_loglik"]) == (2, 6) and np.all(np.isfinite(rec["bayes_loglik"]))
         t1 = results["table1"][name]
         assert t1["mean"] == pytest.approx(np.mean(rec["xi_error_after"]))
@@ -214,6 +226,7 @@ def test_runs_are_reused_instead_of_trained(evaluated, tmp_path, capsys):
     assert any("not among the chosen collectors" in n for n in results["notes"])
     assert results["settings"]["sequence_steps"] == 60 and results["bayes_ns"] == [10, 20, 50]
     assert np.shape(results["per_collector"]["uniform"]["xi_error_vs_t"]) == (1, 60)
+    assert results["per_collector"]["uniform"]["next_state_curve_lengths"] == [[0, 1, 2, 5, 10, 20, 30, 40, 50, 60]]
     # a non-empty --out is refused, pointing at the runs to reuse
     code, err = call(["--env", "spots", "--out", str(evaluated)], capsys)
     assert code == 2 and f"--runs {evaluated / 'runs'}/*" in err

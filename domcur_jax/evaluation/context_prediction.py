@@ -53,7 +53,7 @@ class ContextPredictionConfig(_SequenceModelConfig):
     pre_hidden: tuple[int, ...] = (64, 64)  # context encoder before the LSTM
     lstm_size: int = 32
     post_hidden: tuple[int, ...] = (64, 64)  # prediction MLP on (belief, s, a)
-    lengths_per_episode: int = 8  # context lengths drawn per episode and update
+    lengths_per_episode: int = 4  # context lengths drawn per episode and update
 
     def __post_init__(self):
         super().__post_init__()

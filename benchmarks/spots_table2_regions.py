@@ -1,0 +1,117 @@
+"""Where spots' Table II error comes from, under the old and the paper's protocol, per region.
+
+    python -m benchmarks.spots_table2_regions --runs DC_RUN [CURIOSITY_RUN] [--collectors NAME ...]
+        [--episodes 4800] [--seed 0] [--steps 1000] [--out DIR]
+
+Per collector (one seed; the evaluation's split, sequence length and settings):
+
+- **own context** (the protocol before issue 32): the LSTM next-state model
+  (``sequence_models.train_next_state``) trained on the collector's train split, then run on the
+  Uniform held-out episodes, whose own transitions are its context;
+- **collector context** (the paper's, ``spots_table2``): adapt on the collector's held-out
+  episode, predict Uniform transitions of the same domain.
+
+For both, the squared error of the predicted s' in env units (summed over x, y, alpha) of each
+Uniform test transition is split by ``spots_reference.REGIONS``. The own-context model's
+transitions are those at context lengths 25..T-1 of every held-out Uniform episode (the
+prediction after exactly 50 is also given: the old Table II value, here in env units).
+Writes ``regions.json`` and ``regions.png`` (stacked bars: each region's contribution).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import envs
+from benchmarks import common
+from domcur_jax import compilation_cache
+from domcur_jax.evaluation import context_prediction as cp
+from domcur_jax.evaluation import sequence_models as sm
+from domcur_jax.evaluation import spots_table2
+from domcur_jax.evaluation.collectors import truncate
+from domcur_jax.evaluation.dataset import split, transition_arrays
+from domcur_jax.evaluation.spots_reference import errors_by_region, transition_regions
+from experiments import collector_registry as registry
+from experiments import plots
+from experiments.eval_settings import TRAIN_FRACTION, default_settings
+from experiments.runs_io import load_policy, read_run
+
+OWN_CONTEXT_FROM = 25  # the own-context model's test transitions start after this many observed
+
+
+def own_context_errors(env, model, uniform_held) -> tuple[np.ndarray, np.ndarray, float]:
+    """(squared errors (N, T - from), regions (N, T - from), error after exactly 50) in env units."""
+    s, a, s_next = (np.asarray(x) for x in transition_arrays(uniform_held))
+    squared = ((sm.predict_next_state(model, uniform_held) - s_next) ** 2).sum(axis=-1)  # (N, T)
+    regions = transition_regions(env, s, a, s_next)
+    return squared[:, OWN_CONTEXT_FROM:], regions[:, OWN_CONTEXT_FROM:], float(squared[:, 50].mean())
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--runs", nargs="*", default=[], help="experiments.run directories (domain_curiosity, curiosity)")
+    p.add_argument("--collectors", nargs="+", default=["random_10", "uniform", "domain_curiosity"])
+    p.add_argument("--episodes", type=int, default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=int, default=None, help="budget of both models (default: the cpu preset's)")
+    p.add_argument("--out", default="/tmp/spots_table2_regions")
+    args = p.parse_args(argv)
+    compilation_cache.enable()
+    t0 = time.time()
+    settings = default_settings("spots", "cpu")
+    episodes = args.episodes or settings.episodes
+    env = envs.make("spots", episode_length=settings.episode_length)
+    policies = {}
+    for raw in args.runs:
+        run = read_run(Path(raw), "spots", {}, registry.policy_methods("spots"))
+        policies[run.method] = load_policy(run, "spots", {})
+    sources = registry.Sources(policies=policies, random_action_std=1.0)
+    names = [n for n in registry.names("spots") if n in args.collectors]
+    seed, key = args.seed, jax.random.fold_in(jax.random.PRNGKey(args.seed), 7)
+    splits = {}
+    for i, name in enumerate(registry.names("spots")):  # the evaluation's keys, whatever the subset
+        if name in names:
+            data, _ = registry.REGISTRY["spots"][name].build(sources)(env, episodes, jax.random.fold_in(key, i))
+            splits[name] = split(truncate(data, settings.sequence_steps), TRAIN_FRACTION,
+                                 jax.random.fold_in(jax.random.PRNGKey(seed), 1000 + i))
+    steps = args.steps or settings.next_state_steps
+    common_args = dict(batch_size=settings.batch_size, seed=seed, learning_rate=settings.next_state_lr,
+                       steps=steps, eval_every=settings.eval_every, patience=settings.next_state_patience,
+                       min_rel_improvement=settings.min_rel_improvement, lr_decays=settings.lr_decays,
+                       lr_decay_factor=settings.lr_decay_factor)
+    uniform_held = splits["uniform"][1]
+    result = {"collectors": names, "episodes": episodes, "seed": seed, "steps": steps, "own": {}, "collector": {}}
+    for name in names:
+        train, held = splits[name]
+        own = sm.train_next_state(train, sm.NextStateConfig(**common_args))
+        squared, regions, after50 = own_context_errors(env, own, uniform_held)
+        result["own"][name] = {"error_after_50": after50, "error_from_25": float(squared.mean()),
+                               "by_region": errors_by_region(squared, regions),
+                               "best_step": own.validation.best_step, "updates_run": own.validation.updates_run}
+        record = spots_table2.evaluate_collector(env, train, held, cp.ContextPredictionConfig(**common_args), seed)
+        result["collector"][name] = {"error_after_50": record["error_after"], "by_region": record["error_by_region"],
+                                     "by_dim": record["error_by_dim"], "best_step": record["best_step"],
+                                     "updates_run": record["updates_run"]}
+        print(f"{name}: own context {after50:.3f} (25..T: {squared.mean():.3f}), "
+              f"collector context {record['error_after']:.3f}", flush=True)
+    result.update(common.metadata(), seconds=round(time.time() - t0, 1))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "regions.json").write_text(json.dumps(result, indent=1))
+    labels = {n: registry.label("spots", n) for n in names}
+    for which, title in (("own", "own context: trained on the collector, adapts on Uniform"),
+                         ("collector", "collector context: adapts on the collector's episode")):
+        plots.region_errors({labels[n]: {r: v["contribution"] for r, v in result[which][n]["by_region"].items()}
+                             for n in names}, out / f"regions_{which}.png",
+                            title=f"Uniform test transitions, {title}",
+                            ylabel="contribution to the mean squared error of s' (env units)")
+    print(f"wrote {out} in {time.time() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
