@@ -18,22 +18,32 @@
    - the xi identifier (3 FC -> LSTM(8) -> 3 FC) is trained on its train split and scored on
      its held-out split: Table I = mean ||xi_hat - xi|| after 50 samples (spots, fetchslide) or
      200 (findbox), and the error-vs-t curve;
-   - the LSTM next-state model is trained on its train split and tested on the *reference*
-     collector's held-out split (spots: Uniform; fetchslide: the task policy; findbox: reach
-     into the box; a scene: random): Table II = mean squared error of Delta s after 50 observed
-     samples, in the units of the reference data's Delta s statistics (one scale for every
-     collector). FetchSlide scores the puck's position and velocity only (the paper: friction
-     moves nothing else); the other envs every state dimension;
-   - both sequence models keep the parameters of the update with the lowest loss on 20 % of
-     their train split's episodes, held back from training (``sequence_models``); the tables'
-     "updates kept" column and results.json give that update count per seed;
+   - Table II, spots (the paper's definition; ``domcur_jax.evaluation.spots_table2``): an
+     LSTM model adapts on the first n transitions of the collector's episode and predicts
+     Uniform transitions drawn in that episode's domain; it is trained so on the train split
+     (32 Uniform targets per episode) and scored on the held-out episodes (64 each): Table II =
+     squared error of s' in the env's units, summed over x, y and alpha, after n = 50, with its
+     curve over n, per state dimension and per region (``next_state_error_by_region.png``);
+   - Table II, other envs: the LSTM next-state model is trained on its train split and tested
+     on the *reference* collector's held-out split (fetchslide: the task policy; findbox: reach
+     into the box; a scene: random), whose own transitions are its context: mean squared error
+     of Delta s after 50 observed samples, in the units of the reference data's Delta s
+     statistics (one scale for every collector). FetchSlide scores the puck's position and
+     velocity only (the paper: friction moves nothing else); the other envs every dimension;
+   - both sequence models keep the parameters of the check with the lowest loss on 20 % of
+     their train split's episodes, held back from training, and stop once ``patience`` checks
+     in a row improved it by less than ``min_rel_improvement`` (``early_stopping``; the
+     preset's update count is then a budget). The tables' "updates kept" column and
+     results.json (``updates_kept``, ``updates_run``, ``per_collector.*_validation``) give the
+     counts and curves per seed, and ``validation_curves.png`` draws them;
    - spots only: the exact Bayes posterior (``bayes_spots``) gives mean log p(xi_true | first n
      transitions), n in {10, 20, 50, 100, 200, 500}, on 500-step episodes; n Uniform
      transitions are their 2n observations.
 3. **Outputs** in OUT (``evaluation``): ``table1_xi_error.{md,csv}``,
    ``table2_next_state.{md,csv}`` (mean ± std over seeds, std with ddof=1, 0 for one seed, and
    every seed's value in the CSV), ``bayes_loglik.{png,csv}`` (spots), ``xi_error_vs_t.png``,
-   ``next_state_error_vs_t.png``, ``trajectories_<collector>.png`` (first seed),
+   ``next_state_error_vs_t.png``, ``validation_curves.png``, ``next_state_error_by_region.png``
+   (spots), ``trajectories_<collector>.png`` (first seed),
    ``results.json`` (settings, every number, all curves per seed, timings) and ``runs/`` when
    policies were trained here.
 

@@ -12,7 +12,7 @@ from experiments.evaluate import tables
 from experiments.evaluate.plan import EvalPlan
 from experiments.evaluate.policies import train_policies
 from experiments.evaluate.seed import METRICS, PHASES, evaluate_seed, tasks_per_seed
-from experiments.evaluate.settings import PAPER_ENV_NAMES, TRAIN_FRACTION, Protocol, make_protocol
+from experiments.evaluate.settings import CONTEXT_TABLE2_ENVS, PAPER_ENV_NAMES, TRAIN_FRACTION, Protocol, make_protocol
 
 
 def execute(plan: EvalPlan) -> dict:
@@ -78,29 +78,46 @@ def write_outputs(plan: EvalPlan, protocol: Protocol, labels: dict[str, str], pe
         plan.out / "table1_xi_error", f"Table I: xi prediction error after {xi_after} samples",
         f"{env_title}", rows1, "xi_error_after", xi_after,
         note=f"held-out episodes ({1 - TRAIN_FRACTION:.0%}); identifier trained on the first {s.sequence_steps} "
-             f"transitions of {round(TRAIN_FRACTION * s.episodes)} episodes, {s.identifier_steps} updates, keeping "
-             f"the best on a validation split",
+             f"transitions of {round(TRAIN_FRACTION * s.episodes)} episodes, at most {s.identifier_steps} updates "
+             f"(early stopping{'' if s.identifier_patience else ': off'}), keeping the best on a validation split",
         kept={n: per[n]["identifier_best_step"] for n in names}, kept_of=s.identifier_steps)
     rows2 = [(n, labels[n] + (" (reference)" if n == reference and "reference" not in labels[n] else ""),
               per[n]["next_state_error_after"]) for n in names]
     dims_note = "puck position and velocity" if protocol.dims else "all state dimensions"
+    context_table2 = plan.env_name in CONTEXT_TABLE2_ENVS
+    table2_note = (f"the model adapts on {pred_after} transitions of each held-out episode of the collector and "
+                   f"predicts Uniform transitions in that episode's domain; squared error of s' in the env's units, "
+                   f"summed over x, y and alpha" if context_table2 else
+                   f"tested on the {labels[reference]} held-out data; squared error of Delta s in units of the "
+                   f"reference data's Delta s std, mean over {dims_note}")
     table2 = tables.write_table(
         plan.out / "table2_next_state",
         f"Table II: next-state prediction error after observing {pred_after} samples",
         f"{env_title}", rows2, "next_state_error_after", pred_after,
-        note=f"tested on the {labels[reference]} held-out data; squared error of Delta s in units of the reference "
-             f"data's Delta s std, mean over {dims_note}",
+        note=table2_note,
         kept={n: per[n]["next_state_best_step"] for n in names}, kept_of=s.next_state_steps)
     markdown = [table1, table2]
     curves_xi = {labels[n]: (np.arange(1, s.sequence_steps + 1), *_curve_stats(per[n]["xi_error_vs_t"])) for n in names}
     plots.error_curves(curves_xi, plan.out / "xi_error_vs_t.png", "transitions seen", "mean ||xi_hat - xi||",
                        title=f"{env_title}: xi identification (held-out, mean ± std over seeds)",
                        baseline=float(np.mean(guess)), baseline_label="guess the mean xi", mark=xi_after)
-    curves_ns = {labels[n]: (np.arange(s.sequence_steps), *_curve_stats(per[n]["next_state_error_vs_t"]))
-                 for n in names}
+    curves_ns = {labels[n]: (per[n]["next_state_curve_lengths"][0] if context_table2 else np.arange(s.sequence_steps),
+                             *_curve_stats(per[n]["next_state_error_vs_t"])) for n in names}
     plots.error_curves(curves_ns, plan.out / "next_state_error_vs_t.png", "transitions observed",
-                       "next-state error (reference units)", logy=True, mark=pred_after,
-                       title=f"{env_title}: next-state error on the {labels[reference]} data")
+                       "next-state error (env units)" if context_table2 else "next-state error (reference units)",
+                       logy=True, mark=pred_after, title=f"{env_title}: next-state error on the {labels[reference]} data")
+    plots.validation_curves(
+        {"xi identifier": {labels[n]: [(v["steps"], v["losses"]) for v in per[n]["identifier_validation"]] for n in names},
+         "next-state model": {labels[n]: [(v["steps"], v["losses"]) for v in per[n]["next_state_validation"]]
+                              for n in names}},
+        plan.out / "validation_curves.png", title=f"{env_title}: validation loss per collector (one line per seed)")
+    if context_table2:
+        plots.region_errors({labels[n]: {r: float(np.mean([seed[r]["contribution"] for seed in
+                                                              per[n]["next_state_error_by_region"]]))
+                                         for r in per[n]["next_state_error_by_region"][0]} for n in names},
+                            plan.out / "next_state_error_by_region.png",
+                            title=f"{env_title}: Table II error by region of the Uniform test transition "
+                                  f"(mean over seeds)")
     bayes_ns = list(protocol.bayes_ns)
     if bayes_ns:
         curves_b = {labels[n]: (bayes_ns, *_curve_stats(per[n]["bayes_loglik"])) for n in names}
@@ -121,10 +138,12 @@ def write_outputs(plan: EvalPlan, protocol: Protocol, labels: dict[str, str], pe
                          "iteration": int(jax.device_get(p.run.ts.iteration))} for m, p in plan.policies.items()},
         "notes": plan.notes,
         "table1": {n: dict(zip(("mean", "std"), tables.spread(v)), values=v,
-                           **({"updates_kept": per[n]["identifier_best_step"]} if n in per else {}))
+                           **({"updates_kept": per[n]["identifier_best_step"],
+                               "updates_run": per[n]["identifier_updates_run"]} if n in per else {}))
                    for n, _, v in rows1},
         "table2": {n: dict(zip(("mean", "std"), tables.spread(v)), values=v,
-                           updates_kept=per[n]["next_state_best_step"]) for n, _, v in rows2},
+                           updates_kept=per[n]["next_state_best_step"],
+                           updates_run=per[n]["next_state_updates_run"]) for n, _, v in rows2},
         "per_collector": per, "timings": timings, "scene": plan.scene,
         "backend": jax.default_backend(), "jax_version": jax.__version__,
     }
