@@ -91,7 +91,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
-from mujoco import mjx
+from envs.mjx_import import mjx
 
 from envs import mjx_models
 from envs.base import Env, EnvState

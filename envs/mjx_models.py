@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import jax
 import mujoco
-from mujoco import mjx
+from envs.mjx_import import mjx
 
 
 def put_model(mj_model: mujoco.MjModel) -> mjx.Model:

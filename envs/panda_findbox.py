@@ -106,7 +106,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+from envs.mjx_import import mjx
 
 from envs import mjx_models
 from envs.base import Env, EnvState

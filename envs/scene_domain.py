@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+from envs.mjx_import import mjx
 
 from envs.mjcf_names import object_id
 from envs.scene_spec import SceneError, Unknown

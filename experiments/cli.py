@@ -5,9 +5,6 @@ SIGTERM) finishes its current step, saves, says how to continue and exits with 1
 from __future__ import annotations
 
 import argparse
-import contextlib
-import importlib
-import io
 import json
 import os
 import re
@@ -19,8 +16,6 @@ from typing import Any, Callable, NoReturn
 
 USAGE_ERROR = 2
 INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a Ctrl-C'd command
-# mujoco.mjx prints these when its optional warp (GPU) backend is not installed.
-WARP_IMPORT_LINES = ("Failed to import warp:", "Failed to import mujoco_warp:")
 
 
 class UsageError(Exception):
@@ -77,22 +72,6 @@ def new_output_dir(out: Path, occupied: Callable[[Path], str] | None = None) -> 
 def one_line(error: BaseException) -> str:
     """The error's message as one line."""
     return " ".join(str(error).split())
-
-
-def import_mjx_quietly() -> None:
-    """Import mujoco.mjx without its two 'Failed to import (mujoco_)warp' lines; anything
-    else it prints still gets through."""
-    if "mujoco.mjx" in sys.modules:
-        return
-    captured = io.StringIO()
-    with contextlib.redirect_stdout(captured):
-        try:
-            importlib.import_module("mujoco.mjx")
-        except ImportError:  # the env that needs it will say so
-            pass
-    for line in captured.getvalue().splitlines(keepends=True):
-        if not line.startswith(WARP_IMPORT_LINES):
-            sys.stdout.write(line)
 
 
 class StopRequest:

@@ -27,7 +27,7 @@ import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from experiments.cli import ArgumentParser, UsageError, import_mjx_quietly, non_negative_int, positive_int, run_main
+from experiments.cli import ArgumentParser, UsageError, non_negative_int, positive_int, run_main
 from experiments.render import gl_backend, video
 from experiments.render.frames import MujocoFrames, recorder
 from experiments.render.replay import replay, report_replay
@@ -120,7 +120,6 @@ def _import_mujoco(check_gl: bool) -> None:
         raise UsageError(str(error)) from None
     except RuntimeError as error:
         raise UsageError(f"{error}; unset MUJOCO_GL or set it to egl or osmesa") from None
-    import_mjx_quietly()
 
 
 def _title(plan: RenderPlan) -> str:

@@ -26,7 +26,7 @@ import sys
 
 from domcur_jax import distributed
 from experiments import collectors
-from experiments.cli import (USAGE_ERROR, ArgumentParser, UsageError, import_mjx_quietly, non_negative_int,
+from experiments.cli import (USAGE_ERROR, ArgumentParser, UsageError, non_negative_int,
                              positive_int, run_main)
 from experiments.train.loop import execute
 from experiments.train.plan import DEFAULTS, plan_from_args
@@ -89,6 +89,5 @@ def main(argv: list[str] | None = None) -> int:
         return USAGE_ERROR
     if joined:
         print(f"[domcur-jax] multi-host run: {joined}")
-    import_mjx_quietly()
     return run_main(build_parser(), plan_from_args, execute, argv, interruptible=True,
                     execute_errors=(CheckpointError, UsageError))
