@@ -10,6 +10,7 @@ import os
 import re
 import signal
 import sys
+import tempfile
 import threading
 from pathlib import Path
 from typing import Any, Callable, NoReturn
@@ -66,7 +67,18 @@ def new_output_dir(out: Path, occupied: Callable[[Path], str] | None = None) -> 
     if out.is_dir() and any(out.iterdir()):
         why = occupied(out) if occupied else "exists and is not empty; choose a new directory"
         raise UsageError(f"--out {out} {why}")
+    _check_writable(out)
     return out
+
+
+def _check_writable(out: Path) -> None:
+    """Refuse an ``out`` whose nearest existing folder cannot take a new entry (by trying it:
+    permission bits say nothing for root, nor about read-only or virtual file systems)."""
+    existing = next(p for p in (out, *out.parents) if p.exists())
+    try:
+        tempfile.TemporaryDirectory(dir=existing).cleanup()
+    except OSError as error:
+        raise UsageError(f"--out {out}: cannot write in {existing} ({error.strerror or error})") from None
 
 
 def one_line(error: BaseException) -> str:

@@ -45,6 +45,7 @@ def call(argv, capsys):
         (["--env", "spots", "--seeds", "0", "-1"], "seeds must be >= 0, got -1"),
         (["--env", "spots", "--seeds"], "expected at least one argument"),
         (["--env", "spots", "--checkpoint-every", "-1"], "--checkpoint-every must be >= 0, got -1"),
+        (["--env", "spots", "--out", "/proc/domcur-jax/run"], "--out /proc/domcur-jax/run: cannot write in /proc"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_and_writes_nothing(argv, expected, capsys, in_tmp):
