@@ -37,7 +37,7 @@ import numpy as np
 from benchmarks import common
 from domcur_jax import bkf, compilation_cache, xla_cpu
 from domcur_jax.buffer import EpisodeBuffer
-from domcur_jax.evaluation import collectors
+from domcur_jax.evaluation import arm_collectors, collectors
 from domcur_jax.config import make_model
 from domcur_jax.train import make_model_optimizer, make_model_update
 
@@ -71,18 +71,18 @@ def collect_pairs(env, num_pairs: int, key: jax.Array, sigma: float) -> dict[str
         return obs, actions, info
 
     def reach(targets, k):
-        ds, info = collectors.collect_reach(env, targets, both, k, return_info=True)
+        ds, info = arm_collectors.collect_reach(env, targets, both, k, return_info=True)
         return ds.obs, ds.actions, info
 
     def sweep(k):
-        ds, info = collectors.collect_sweep(env, n, k, xi=both, return_info=True)
+        ds, info = arm_collectors.collect_sweep(env, n, k, xi=both, return_info=True)
         return ds.obs, ds.actions, info
 
     k_reach, k_table = jax.random.split(keys[4])
-    table_targets = collectors.reach_targets(env, k_table, n).at[:, 2].set(-TABLE_DEPTH)
+    table_targets = arm_collectors.reach_targets(env, k_table, n).at[:, 2].set(-TABLE_DEPTH)
     runs = {
         "random": lambda: random_actions(keys[0]),
-        "random_reach": lambda: reach(collectors.reach_targets(env, k_reach, n), keys[1]),
+        "random_reach": lambda: reach(arm_collectors.reach_targets(env, k_reach, n), keys[1]),
         "table_reach": lambda: reach(table_targets, keys[2]),
         "sweep": lambda: sweep(keys[3]),
     }

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import envs
+from domcur_jax.evaluation import arm_collectors as A
 from domcur_jax.evaluation import collectors as C
 from domcur_jax.evaluation.dataset import TransitionDataset, split
 
@@ -120,7 +121,7 @@ def test_policy_collector_runs_a_trained_state():
 
 def test_collectors_refuse_the_wrong_environment(spots):
     with pytest.raises(ValueError, match="findbox"):
-        C.collect_random_reach(spots, 2, jax.random.PRNGKey(0))
+        A.collect_random_reach(spots, 2, jax.random.PRNGKey(0))
     with pytest.raises(ValueError, match="sigma must be > 0"):
         C.collect_random(spots, 0.0, 2, jax.random.PRNGKey(0))
 
@@ -131,22 +132,22 @@ def test_findbox_reaching_moves_the_hand_to_its_target():
     from experiments.configs.presets import FINDBOX_START
 
     env = PandaFindBox(episode_length=60, **FINDBOX_START)
-    targets = C.reach_targets(env, jax.random.PRNGKey(0), 500)
+    targets = A.reach_targets(env, jax.random.PRNGKey(0), 500)
     lo, hi = np.asarray(targets).min(0), np.asarray(targets).max(0)
     assert lo[0] >= 0.5 and hi[0] <= 0.7 and lo[1] >= -0.4 and hi[1] <= 0.4 and lo[2] >= 0.05 and hi[2] <= 0.2
     # episode 0: a free-space target, the box far away; episode 1: into the top of a box
     xi = jnp.array([[0.6, 0.35], [0.6, 0.0]])
     goal = jnp.array([[0.55, -0.2, 0.12]])
-    targets = jnp.concatenate([goal, C.box_reach_targets(env, xi[1:])])
+    targets = jnp.concatenate([goal, A.box_reach_targets(env, xi[1:])])
     np.testing.assert_allclose(targets[1], [0.6, 0.0, 0.17], atol=1e-6)
-    q_star = C.solve_ik(env, targets)
-    np.testing.assert_allclose(C.ee_positions_host(env, q_star), targets, atol=0.01)  # IK reaches both
-    np.testing.assert_allclose(C.ee_positions_host(env, q_star[:1]), np.asarray(env.ee_position_at(q_star[0]))[None],
+    q_star = A.solve_ik(env, targets)
+    np.testing.assert_allclose(A.ee_positions_host(env, q_star), targets, atol=0.01)  # IK reaches both
+    np.testing.assert_allclose(A.ee_positions_host(env, q_star[:1]), np.asarray(env.ee_position_at(q_star[0]))[None],
                                atol=1e-5)  # host kinematics = the env's
-    ds, info = C.collect_reach(env, targets, xi, jax.random.PRNGKey(1), batch_size=2, return_info=True)
+    ds, info = A.collect_reach(env, targets, xi, jax.random.PRNGKey(1), batch_size=2, return_info=True)
     assert ds.obs.shape == (2, 61, 14) and ds.actions.shape == (2, 60, 7) and ds.xi.shape == (2, 2)
     assert np.all(np.isfinite(ds.obs)) and np.all(np.abs(ds.actions) <= env.action_limit)
-    ee = C.ee_positions_host(env, ds.obs[..., :7])  # (2, 61, 3)
+    ee = A.ee_positions_host(env, ds.obs[..., :7])  # (2, 61, 3)
     start, end = (np.linalg.norm(ee[0, k] - np.asarray(goal[0])) for k in (0, -1))
     assert end < 0.3 * start, (start, end)
     d_box = np.linalg.norm(ee[1] - np.asarray(targets[1]), axis=-1)
@@ -164,28 +165,28 @@ def test_sweeps_cross_the_box_range_at_box_height_whatever_the_box():
     from experiments.configs.presets import FINDBOX_START
 
     env = PandaFindBox(episode_length=150, **FINDBOX_START)
-    paths = C.sweep_paths(env, jax.random.PRNGKey(0), 64)
+    paths = A.sweep_paths(env, jax.random.PRNGKey(0), 64)
     assert paths.shape == (64, 151, 3)
-    start = C.ee_positions_host(env, np.asarray(env.q_init))
+    start = A.ee_positions_host(env, np.asarray(env.q_init))
     np.testing.assert_allclose(paths[:, 0], np.broadcast_to(start, (64, 3)), atol=1e-6)
-    low = paths[:, :, 2] <= C.SWEEP_Z[1] + 1e-6  # the sweep itself, after the approach
-    assert np.all(paths[:, -1, 2] >= C.SWEEP_Z[0] - 1e-6) and np.all(low[:, -1])
+    low = paths[:, :, 2] <= A.SWEEP_Z[1] + 1e-6  # the sweep itself, after the approach
+    assert np.all(paths[:, -1, 2] >= A.SWEEP_Z[0] - 1e-6) and np.all(low[:, -1])
     swept_y = np.where(low, paths[:, :, 1], np.nan)
     assert np.nanmin(swept_y) < -0.4 and np.nanmax(swept_y) > 0.4  # sides of the box range
     assert {-1.0, 1.0} == set(np.sign(paths[:, -1, 1]).tolist())  # both directions
     # Three sweeps along one path: the box far away, on the way, far away again.
-    path = C.sweep_paths(env, jax.random.PRNGKey(3), 1)
-    sweeping = np.flatnonzero(path[0, :, 2] <= C.SWEEP_Z[1] + 1e-6)
+    path = A.sweep_paths(env, jax.random.PRNGKey(3), 1)
+    sweeping = np.flatnonzero(path[0, :, 2] <= A.SWEEP_Z[1] + 1e-6)
     assert sweeping.size > 30
     on_the_way = np.clip(path[0, sweeping[2 * sweeping.size // 3], :2], [0.5, -0.4], [0.7, 0.4])
     xi = jnp.array([[0.6, 3.0], on_the_way, [0.6, 3.0]], jnp.float32)
-    q_path = np.repeat(C.joint_paths(env, path), 3, axis=0)
-    run = C._path_runner(env, 3, "auto", C.SWEEP_OMEGA)
+    q_path = np.repeat(A.joint_paths(env, path), 3, axis=0)
+    run = A._path_runner(env, 3, "auto", A.SWEEP_OMEGA)
     obs, actions, info = jax.device_get(run(jax.random.PRNGKey(1), xi, jnp.asarray(q_path)))
     touched = info["box_contact_force"] > 0
     assert not touched[0].any() and touched[1].any()
     first = int(touched[1].argmax())
     np.testing.assert_array_equal(actions[1, :first], actions[0, :first])  # blind to xi before contact
     np.testing.assert_array_equal(actions[2], actions[0])
-    ee = C.ee_positions_host(env, obs[0, ::10, :7])
+    ee = A.ee_positions_host(env, obs[0, ::10, :7])
     assert np.linalg.norm(ee - path[0, ::10], axis=-1).max() < 0.15  # the hand follows its path, with some lag
