@@ -41,6 +41,7 @@ The findbox arm's collectors (random reach, box reach, sweeps) are in ``arm_coll
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, Callable
 
