@@ -106,7 +106,7 @@ def causal_loss(
 
     A window of 1 learned information that a random walk shows only a few times per
     episode (a spot entered once) several times faster than all past beliefs
-    (benchmarks/RESULTS.md#causal-window).
+    (benchmarks/HISTORY.md#the-causal-window).
     """
     steps = actions.shape[0]
     num_beliefs = min(num_beliefs, steps + 1)

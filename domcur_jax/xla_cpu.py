@@ -5,7 +5,7 @@ is a ``lax.scan`` of steps) can run some 100x slower than with them off, dependi
 data: a findbox arm holding still or tracking a smooth path, not one driven by random
 actions. Pure-JAX work (spots' whole train_step) runs about 2x faster with them on, so
 the flag is set only for MJX environments; GPU backends ignore it
-(benchmarks/RESULTS.md#mjx-on-the-cpu-fusion-emitters).
+(benchmarks/HISTORY.md#mjx-on-the-cpu-fusion-emitters).
 """
 from __future__ import annotations
 

@@ -89,7 +89,7 @@ Choices where the spec is silent
 CPU performance: batch this env with ``lax.map`` on the CPU (``preferred_cpu_batching``; ``vmap``
 is over 10x slower there), and run it with XLA:CPU's fusion emitters off (``uses_mjx``: the
 command-line tools set ``domcur_jax.xla_cpu.MJX_FLAGS``), without which a rollout of smooth
-motions runs up to ~100x slower (benchmarks/RESULTS.md#mjx-on-the-cpu-fusion-emitters).
+motions runs up to ~100x slower (benchmarks/HISTORY.md#mjx-on-the-cpu-fusion-emitters).
 
 Helpers for plotting and analysis: ``ee_position(state)`` (tool centre point, world, m),
 ``box_position(state)``, ``box_half_size``, ``contact_forces(state)``,

@@ -98,7 +98,7 @@ def _findbox(name: str) -> Preset:
     # The causal window-1 loss on the residual target (the motion the arm's controller does
     # not explain): a first box contact pays a fifth to a third of its surprise and free
     # motion next to nothing; with the pair loss a first contact paid ~0 (docs/tuning.md#findbox,
-    # benchmarks/RESULTS.md#findbox-model-probe). The belief in the policy input and pink
+    # benchmarks/HISTORY.md#findbox-model-probe). The belief in the policy input and pink
     # exploration noise, as for spots.
     model = ModelConfig(hidden=(128, 128), latent_size=8, learning_rate=1e-3, batch_pairs=32, prediction="mlp",
                         context="causal", causal_window=1, target="residual")
