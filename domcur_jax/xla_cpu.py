@@ -3,7 +3,7 @@
 With XLA:CPU's fusion emitters on (the default), an MJX step inside a loop (every rollout
 is a ``lax.scan`` of steps) can run some 100x slower than with them off, depending on the
 data: a findbox arm holding still or tracking a smooth path, not one driven by random
-actions. Pure-JAX work (spots' whole train_step) runs about 2x faster with them on, so
+actions. Pure-JAX work runs faster with them on (spots' whole train_step 1.13x), so
 the flag is set only for MJX environments; GPU backends ignore it
 (benchmarks/HISTORY.md#mjx-on-the-cpu-fusion-emitters).
 """

@@ -131,7 +131,7 @@ REACHING_GEOMS = ROBOT_GEOMS[2:]
 @dataclasses.dataclass(frozen=True)
 class PandaFindBox(Env):
     name: str = "findbox"
-    # On the CPU, MJX under vmap runs ~10x slower than lax.map (benchmarks/RESULTS.md).
+    # On the CPU, MJX under vmap runs ~10x slower than lax.map (benchmarks/HISTORY.md#on-this-cpu-laxmap-or-vmap).
     preferred_cpu_batching = "map"
     uses_mjx = True
     episode_length: int = 250

@@ -5,7 +5,7 @@ included: 500-step episodes (the Bayes figure needs n = 500), of which the seque
 the first 100 transitions (the tables need 50; an LSTM update costs ~T). The gpu preset has
 more episodes and larger batches; the LSTMs are sequential in T, so a GPU mostly buys the
 batch. fetchslide and findbox are smoke-sized on the cpu preset: use a GPU for their tables.
-What the sizes cost and give: benchmarks/RESULTS.md, "The paper's evaluation on spots".
+What the sizes cost and give: benchmarks/HISTORY.md, "The paper's evaluation on spots".
 """
 from __future__ import annotations
 
