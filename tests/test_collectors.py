@@ -1,7 +1,7 @@
-"""domcur_jax.evaluation.collectors: shapes, xi, and that every transition is the env's own.
+"""domcur_jax.evaluation.collectors and arm_collectors: shapes, xi, and that every transition is the env's own.
 
 The findbox reaching test compiles MJX on the CPU (~30-60 s cold, much less with the
-persistent cache); it is the only one here that steps MJX physics.
+persistent cache); the two MJX tests (reaching, sweeps) are marked mjx.
 """
 import dataclasses
 

@@ -124,10 +124,11 @@ def test_spots_gif_has_one_frame_per_step_and_episode(spots_run, tmp_path, capsy
 # --- findbox through MuJoCo's renderer ---------------------------------------------------------
 
 
+@pytest.mark.mjx
 def test_findbox_video_frames_show_the_robot_and_the_box(findbox_run, tmp_path):
     problem = gl_problem()
     if problem:
-        pytest.skip(f"no OpenGL backend for MuJoCo here ({problem}); README, 'Rendering episodes', says how to get one")
+        pytest.skip(f"no OpenGL backend for MuJoCo here ({problem}); docs/usage.md, 'Rendering episodes', says how to get one")
     import imageio.v2 as imageio
 
     out = tmp_path / "findbox.mp4"
@@ -147,6 +148,7 @@ def test_findbox_video_frames_show_the_robot_and_the_box(findbox_run, tmp_path):
     assert box.sum() > 300 and robot.sum() > 300, (box.sum(), robot.sum())
 
 
+@pytest.mark.mjx
 def test_no_opengl_backend_is_one_line_exit_2_and_writes_nothing(findbox_run, tmp_path):
     out = tmp_path / "never.mp4"
     result = render_cli([findbox_run, "--out", out], env={"MUJOCO_GL": "no-such-backend"}, timeout=300)

@@ -71,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-steps", type=positive_int, help="steps per evaluation episode (default: the training length)")
     p.add_argument("--devices", type=positive_int, metavar="N",
                    help="split the parallel episodes and the model buffer over the first N devices (default: "
-                        "all visible, of every host of a multi-host run; README, 'Several devices and hosts')")
+                        "all visible, of every host of a multi-host run; docs/usage.md, 'Several devices and hosts')")
     p.add_argument("--checkpoint-every", type=non_negative_int,
                    help="iterations between full checkpoints (default 100); 0 = none, only the final lean "
                         "policy export (policy/): small enough to copy, enough for experiments.evaluate, "
