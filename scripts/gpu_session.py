@@ -1,6 +1,6 @@
 """The GPU measurements a release needs, as steps that each fit a time budget.
 
-    python scripts/gpu_session.py RESULTS_DIR [--seconds 570] [--steps NAME ...] [--policies DIR]
+    python scripts/gpu_session.py RESULTS_DIR [--seconds 570] [--steps NAME ...] [--policies DIR] [--smoke]
 
 Runs the steps below in this order, each only if the time it is expected to need is still
 left of ``--seconds``, and packs what each step wrote into ``RESULTS_DIR/<step>.tar.gz`` as soon as
@@ -18,11 +18,14 @@ it ends (small JSON, figures and lean policy exports; never full checkpoints):
                  256, 1024, 4096 and 16384 envs
 
 ``--steps`` picks a subset (default: all, in this order). Every command's output goes to
-``RESULTS_DIR/<step>/log.txt``; ``RESULTS_DIR/session.json`` says what ran, for how long and what was skipped.
+``RESULTS_DIR/<step>/log.txt``; ``RESULTS_DIR/session.json`` says what ran, for how long, with
+which exit codes, and what was skipped. ``--smoke`` runs the same commands at the smallest
+sizes (``SMOKE``), which a CPU finishes in minutes: a check of the script, not a measurement.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import shutil
@@ -33,17 +36,80 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-SEEDS = (0, 1, 2, 3)
-FINDBOX_RUNS = Path("runs/findbox-gpu-seeds")
-# Seconds each step is expected to take on one H100 (compiles included); a step starts only
-# if this much is left.
-EXPECTED_S = {"findbox_train": 420, "findbox_eval": 300, "peers": 420, "fetchslide": 540, "spots": 480,
-              "findbox_probe": 240, "env_throughput": 280}
-ENV_SIZES = ("256", "1024", "4096", "16384")  # env_throughput's num_envs
+
+
+@dataclasses.dataclass(frozen=True)
+class Sizes:
+    """The size arguments of every step's commands, and the seconds each step is expected to
+    take (compiles included; a step starts only if this much of ``--seconds`` is left)."""
+
+    expected_s: dict[str, float]
+    seeds: tuple[str, ...]  # findbox_train's seeds, trained as one vmapped train_step
+    findbox_train: tuple[str, ...]
+    findbox_eval: tuple[str, ...]
+    peers_findbox: tuple[str, ...]
+    peers_spots: tuple[str, ...]
+    fetchslide: tuple[str, ...]
+    spots: tuple[str, ...]
+    findbox_probe: tuple[str, ...]
+    env_num_envs: tuple[str, ...]  # env_throughput's num_envs
+    env_repeats: str
+
+
+@dataclasses.dataclass(frozen=True)
+class Context:
+    """What every step reads besides its output folder and the time left."""
+
+    sizes: Sizes
+    work: Path  # run directories too large to bring back (``--work``)
+    policies: Path | None = None  # findbox_eval: a findbox_train 'runs' folder of an earlier session
+
+    @property
+    def findbox_runs(self) -> Path:
+        return self.work / "findbox-seeds"
+
+
+GPU = Sizes(
+    expected_s={"findbox_train": 420, "findbox_eval": 300, "peers": 420, "fetchslide": 540, "spots": 480,
+                "findbox_probe": 240, "env_throughput": 280},  # on one H100
+    seeds=("0", "1", "2", "3"),
+    findbox_train=("--preset", "gpu"),
+    findbox_eval=("--preset", "gpu", "--episodes", "2000", "--evaluator-steps", "1500"),
+    peers_findbox=("--num-envs", "2048"),
+    peers_spots=("--num-envs", "4096", "16384"),
+    fetchslide=("--preset", "gpu", "--seeds", "2"),
+    spots=("--preset", "gpu"),
+    findbox_probe=("--size", "gpu"),
+    env_num_envs=("256", "1024", "4096", "16384"),
+    env_repeats="2",
+)
+SMOKE = Sizes(
+    expected_s=dict.fromkeys(GPU.expected_s, 0.0),
+    seeds=("0", "1"),
+    findbox_train=("--preset", "cpu", "--iterations", "2", "--num-envs", "4", "--eval-episodes", "2",
+                   "--eval-steps", "5"),
+    findbox_eval=("--preset", "cpu", "--episodes", "10", "--evaluator-steps", "2", "--episode-length", "20"),
+    peers_findbox=("--preset", "cpu", "--num-envs", "4", "--quick"),
+    peers_spots=("--preset", "cpu", "--num-envs", "8", "--quick"),
+    fetchslide=("--preset", "cpu", "--seeds", "1", "--episodes", "10", "--evaluator-steps", "2",
+                "--train-iterations", "2", "--train-num-envs", "4"),
+    spots=("--preset", "cpu", "--iterations", "2", "--num-envs", "8", "--eval-episodes", "6"),
+    findbox_probe=("--pairs", "2", "--steps", "20", "--updates", "2"),
+    env_num_envs=("4",),
+    env_repeats="1",
+)
 
 
 def run(command: list[str], log: Path, timeout: float) -> int:
-    """``command`` in the repo root with its output appended to ``log``; its exit code (124 on timeout)."""
+    """``command`` in the repo root with its output appended to ``log``; its exit code (124 on
+    timeout), also appended to ``log``'s folder's ``exit_codes``."""
+    code = _run(command, log, timeout)
+    with (log.parent / "exit_codes").open("a") as codes:
+        codes.write(f"{code} {' '.join(command[1:])}\n")
+    return code
+
+
+def _run(command: list[str], log: Path, timeout: float) -> int:
     with log.open("a") as out:
         out.write(f"$ {' '.join(command)}\n")
         out.flush()
@@ -67,63 +133,66 @@ def copy_run_files(runs: Path, dest: Path) -> None:
             shutil.copy2(path, target)
 
 
-def findbox_train(out: Path, left: float) -> None:
+def findbox_train(out: Path, left: float, ctx: Context) -> None:
     log = out / "log.txt"
     started = time.time()
-    run(python("-m", "experiments.run", "--env", "findbox", "--preset", "gpu", "--seeds", *map(str, SEEDS),
-               "--checkpoint-every", "0", "--out", str(FINDBOX_RUNS)), log, left - 30)
-    copy_run_files(FINDBOX_RUNS, out / "runs")
-    run(python("-m", "benchmarks.findbox_seeds", str(FINDBOX_RUNS), "--train-seconds", f"{time.time() - started:.0f}",
+    run(python("-m", "experiments.run", "--env", "findbox", *ctx.sizes.findbox_train, "--seeds", *ctx.sizes.seeds,
+               "--checkpoint-every", "0", "--out", str(ctx.findbox_runs)), log, left - 30)
+    copy_run_files(ctx.findbox_runs, out / "runs")
+    run(python("-m", "benchmarks.findbox_seeds", str(ctx.findbox_runs), "--train-seconds", f"{time.time() - started:.0f}",
                "--json", str(out / "findbox_seeds_gpu.json")), log, 60)
 
 
-def findbox_eval(out: Path, left: float, policies: Path | None) -> None:
-    runs = FINDBOX_RUNS if (FINDBOX_RUNS / "seed0" / "config.json").is_file() else policies
+def findbox_eval(out: Path, left: float, ctx: Context) -> None:
+    runs = ctx.findbox_runs if (ctx.findbox_runs / "seed0" / "config.json").is_file() else ctx.policies
     if runs is None or not (runs / "seed0" / "config.json").is_file():
         (out / "log.txt").write_text("[session] no findbox policies: run findbox_train first or pass --policies\n")
         return
-    run(python("-m", "experiments.evaluate", "--env", "findbox", "--preset", "gpu", "--runs", str(runs / "seed0"),
-               "--seeds", "1", "--episodes", "2000", "--evaluator-steps", "1500",
-               "--collectors", "random", "random_reach", "domain_curiosity", "box_reach",
+    run(python("-m", "experiments.evaluate", "--env", "findbox", *ctx.sizes.findbox_eval, "--runs", str(runs / "seed0"),
+               "--seeds", "1", "--collectors", "random", "random_reach", "domain_curiosity", "box_reach",
                "--out", str(out / "evaluation")), out / "log.txt", left - 20)
 
 
-def peers(out: Path, left: float) -> None:
+def peers(out: Path, left: float, ctx: Context) -> None:
+    sizes = ctx.sizes
     log = out / "log.txt"
     deadline = time.time() + left
-    run(python("-m", "benchmarks.peers", "--env", "findbox", "--num-envs", "2048", "--out", str(out)), log,
+    run(python("-m", "benchmarks.peers", "--env", "findbox", *sizes.peers_findbox, "--out", str(out)), log,
         0.55 * left)
-    run(python("-m", "benchmarks.peers", "--env", "spots", "--num-envs", "4096", "16384", "--out", str(out)), log,
+    run(python("-m", "benchmarks.peers", "--env", "spots", *sizes.peers_spots, "--out", str(out / "spots")), log,
         deadline - time.time() - 10)
 
 
-def fetchslide(out: Path, left: float) -> None:
-    run(python("-m", "experiments.evaluate", "--env", "fetchslide", "--preset", "gpu", "--seeds", "2",
+def fetchslide(out: Path, left: float, ctx: Context) -> None:
+    sizes = ctx.sizes
+    run(python("-m", "experiments.evaluate", "--env", "fetchslide", *sizes.fetchslide,
                "--out", str(out / "evaluation")), out / "log.txt", left - 20)
 
 
-def spots(out: Path, left: float) -> None:
-    run(python("-m", "experiments.run", "--env", "spots", "--preset", "gpu", "--checkpoint-every", "0",
-               "--out", "runs/spots-gpu"), out / "log.txt", left - 20)
-    copy_run_files(Path("runs/spots-gpu"), out / "run")
+def spots(out: Path, left: float, ctx: Context) -> None:
+    run(python("-m", "experiments.run", "--env", "spots", *ctx.sizes.spots, "--checkpoint-every", "0",
+               "--out", str(ctx.work / "spots")), out / "log.txt", left - 20)
+    copy_run_files(ctx.work / "spots", out / "run")
 
 
-def findbox_probe(out: Path, left: float) -> None:
+def findbox_probe(out: Path, left: float, ctx: Context) -> None:
+    sizes = ctx.sizes
     log = out / "log.txt"
     deadline = time.time() + left
-    run(python("-m", "benchmarks.findbox_model_probe", "--size", "gpu", "--json", str(out / "probe_preset.json")),
+    run(python("-m", "benchmarks.findbox_model_probe", *sizes.findbox_probe, "--json", str(out / "probe_preset.json")),
         log, 0.6 * left)
-    run(python("-m", "benchmarks.findbox_model_probe", "--size", "gpu", "--context", "pair", "--target", "delta",
+    run(python("-m", "benchmarks.findbox_model_probe", *sizes.findbox_probe, "--context", "pair", "--target", "delta",
                "--json", str(out / "probe_pair_delta.json")), log, deadline - time.time() - 10)
 
 
-def env_throughput(out: Path, left: float) -> None:
+def env_throughput(out: Path, left: float, ctx: Context) -> None:
+    sizes = ctx.sizes
     log = out / "log.txt"
     deadline = time.time() + left
-    run(python("-m", "benchmarks.steps_per_sec", "--env", "findbox", "--parts", "env", "--num-envs", *ENV_SIZES,
-               "--repeats", "2", "--json", str(out / "findbox_env.json")), log, 0.55 * left)
-    run(python("-m", "benchmarks.steps_per_sec", "--env", "fetchslide", "--parts", "env", "--num-envs", *ENV_SIZES,
-               "--repeats", "2", "--json", str(out / "fetchslide_env.json")), log, deadline - time.time() - 10)
+    for env_name, share in (("findbox", 0.55 * left), ("fetchslide", None)):
+        run(python("-m", "benchmarks.steps_per_sec", "--env", env_name, "--parts", "env",
+                   "--num-envs", *sizes.env_num_envs, "--repeats", sizes.env_repeats,
+                   "--json", str(out / f"{env_name}_env.json")), log, share or deadline - time.time() - 10)
 
 
 STEPS = {"findbox_train": findbox_train, "findbox_eval": findbox_eval, "peers": peers, "fetchslide": fetchslide,
@@ -136,31 +205,39 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=570.0, help="time budget of the whole session (default 570)")
     p.add_argument("--steps", nargs="+", choices=list(STEPS), default=list(STEPS), help="steps to run, in order")
     p.add_argument("--policies", type=Path, help="findbox_eval: a findbox_train 'runs' folder from an earlier session")
+    p.add_argument("--smoke", action="store_true", help="the smallest sizes (a CPU check of the script)")
+    p.add_argument("--work", type=Path, default=Path("runs/gpu-session"),
+                   help="new folder for the run directories, which stay on the machine (default runs/gpu-session)")
     args = p.parse_args(argv)
-    out = Path(args.out)
+    if args.work.exists() and any(args.work.iterdir()):
+        p.error(f"--work {args.work} exists and is not empty; choose a new folder")
+    ctx = Context(sizes=SMOKE if args.smoke else GPU, work=args.work.resolve(),
+                  policies=args.policies.resolve() if args.policies else None)
+    out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     started = time.time()
     os.environ.setdefault("PYTHONUNBUFFERED", "1")
     record = {"steps": [], "skipped": []}
     for name in [s for s in STEPS if s in args.steps]:
         left = args.seconds - (time.time() - started)
-        if left < EXPECTED_S[name]:
-            record["skipped"].append({"step": name, "left_s": round(left), "needs_s": EXPECTED_S[name]})
+        if left < ctx.sizes.expected_s[name]:
+            record["skipped"].append({"step": name, "left_s": round(left), "needs_s": ctx.sizes.expected_s[name]})
             continue
         step_out = out / name
         step_out.mkdir(exist_ok=True)
         step_started = time.time()
-        extra = (args.policies,) if name == "findbox_eval" else ()
-        STEPS[name](step_out, left, *extra)
+        STEPS[name](step_out, left, ctx)
+        codes = [int(line.split()[0]) for line in (step_out / "exit_codes").read_text().splitlines()] \
+            if (step_out / "exit_codes").is_file() else []
         with tarfile.open(out / f"{name}.tar.gz", "w:gz") as tar:
             tar.add(step_out, arcname=name)
         shutil.rmtree(step_out)
-        record["steps"].append({"step": name, "seconds": round(time.time() - step_started)})
+        record["steps"].append({"step": name, "seconds": round(time.time() - step_started), "exit_codes": codes})
         (out / "session.json").write_text(json.dumps(record, indent=1))
         print(f"[session] {name} done in {time.time() - step_started:.0f} s", flush=True)
     (out / "session.json").write_text(json.dumps(record, indent=1))
     print(json.dumps(record))
-    return 0
+    return 0 if all(code == 0 for step in record["steps"] for code in step["exit_codes"]) else 1
 
 
 if __name__ == "__main__":
