@@ -168,7 +168,7 @@ def test_end_to_end_spots_writes_tables_figures_and_results(evaluated):
         assert (out / "runs" / f"spots-{method}" / "config.json").is_file()
     results = json.loads((out / "results.json").read_text())
     assert results["settings"]["episodes"] == 16 and results["settings"]["seeds"] == 2
-    assert results["settings"]["sequence_steps"] == 100 and results["settings"]["episode_length"] == 500
+    assert results["settings"]["sequence_steps"] == 60 and results["settings"]["episode_length"] == 500
     assert results["xi_error_after_samples"] == 50 and results["next_state_error_after_samples"] == 50
     assert results["bayes_ns"] == [10, 20, 50, 100, 200, 500] and results["reference"] == "uniform"
     assert all(p["trained_here"] and p["iteration"] == 1 for p in results["policies"].values())
@@ -182,11 +182,11 @@ def test_end_to_end_spots_writes_tables_figures_and_results(evaluated):
     for name in names:
         rec = results["per_collector"][name]
         assert len(rec["xi_error_after"]) == 2 and all(math.isfinite(v) for v in rec["xi_error_after"])
-        assert np.shape(rec["xi_error_vs_t"]) == (2, 100) and np.shape(rec["next_state_error_vs_t"]) == (2, 14)
+        assert np.shape(rec["xi_error_vs_t"]) == (2, 60) and np.shape(rec["next_state_error_vs_t"]) == (2, 10)
         assert rec["xi_error_after"][0] == rec["xi_error_vs_t"][0][49]
         # Table II: after adapting on 50 of the collector's transitions (the curve's lengths are recorded)
         lengths = rec["next_state_curve_lengths"][1]
-        assert lengths[0] == 0 and lengths[-1] == 100
+        assert lengths[0] == 0 and lengths[-1] == 60
         assert rec["next_state_error_after"][1] == rec["next_state_error_vs_t"][1][lengths.index(50)]
         by_region = rec["next_state_error_by_region"][0]
         assert sum(r["share"] for r in by_region.values()) == pytest.approx(1.0)
