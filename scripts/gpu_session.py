@@ -94,7 +94,7 @@ SMOKE = Sizes(
     fetchslide=("--preset", "cpu", "--seeds", "1", "--episodes", "10", "--evaluator-steps", "2",
                 "--train-iterations", "2", "--train-num-envs", "4"),
     spots=("--preset", "cpu", "--iterations", "2", "--num-envs", "8", "--eval-episodes", "6"),
-    findbox_probe=("--pairs", "2", "--steps", "20", "--updates", "2"),
+    findbox_probe=("--pairs", "3", "--steps", "20", "--updates", "2"),
     env_num_envs=("4",),
     env_repeats="1",
 )
