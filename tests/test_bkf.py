@@ -363,7 +363,7 @@ def trained_spots_model(prediction="affine", context="pair", window=None):
             updates, opt_state = optimizer.update(grads, opt_state, nets)
             return (optax.apply_updates(nets, updates), opt_state), None
 
-        steps = 6000 if context == "causal" else 2000  # one belief per target: fewer scored pairs per step
+        steps = 4000 if context == "causal" else 2000  # one belief per target: fewer scored pairs per step
         return jax.lax.scan(step, (nets, optimizer.init(nets)), jax.random.split(jax.random.PRNGKey(0), steps))[0][0]
 
     return model, p.replace(nets=run(p.nets))

@@ -119,6 +119,12 @@ def env(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
+def batched(env):
+    """The scene's reset and step over a batch of 3 episodes, compiled once for the module."""
+    return jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+
+
+@pytest.fixture(scope="module")
 def ball_env(tmp_path_factory):
     return envs.make("scene", scene=write_scene(tmp_path_factory.mktemp("ball_scene"), mjcf=MJCF_BALL))
 
@@ -173,20 +179,19 @@ def test_batched_models_batch_only_the_named_fields_and_equal_per_episode_models
             np.testing.assert_array_equal(np.asarray(getattr(batched, name))[i], np.asarray(getattr(single, name)))
 
 
-def test_batched_rollout_equals_per_episode_models(env):
+def test_batched_rollout_equals_per_episode_models(env, batched):
     """Three episodes of different xi stepped together (vmap, as the trainer does) equal each
     episode stepped alone with its own MJX model built from the named-accessor oracle."""
     xis = np.array([[0.05, 0.5, -0.1, 0.05, 0.01], [0.25, 1.2, 0.0, 0.0, 0.2], [0.45, 2.0, 0.1, -0.05, 0.5]],
                    np.float32)
     actions = np.tile(np.array([[0.9, 1.0]], np.float32), (env.episode_length, 1))  # push +x, torque 3 N m
-    keys = jax.random.split(jax.random.PRNGKey(0), 3)
-    state = jax.vmap(env.reset)(keys, jnp.asarray(xis))
-    step = jax.jit(jax.vmap(env.step))
-    batched = []
+    reset, step = batched
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 3), jnp.asarray(xis))
+    obs = []
     for a in actions:
         state = step(state, jnp.broadcast_to(jnp.asarray(a), (3, 2)))
-        batched.append(np.asarray(state.obs))
-    batched = np.stack(batched, axis=1)  # (3, T, obs)
+        obs.append(np.asarray(state.obs))
+    batched = np.stack(obs, axis=1)  # (3, T, obs)
 
     mjx_step, mjx_forward = jax.jit(mjx.step), jax.jit(mjx.forward)
     for i in range(3):
@@ -205,16 +210,15 @@ def test_batched_rollout_equals_per_episode_models(env):
     assert batched[0, -1, x] > batched[1, -1, x] > batched[2, -1, x]
 
 
-def test_contact_cost_counts_only_the_named_geoms(env):
-    xi = jnp.asarray([0.05, 1.0, 0.0, 0.0, 0.1])
-    step = jax.jit(env.step)
-    state = env.reset(jax.random.PRNGKey(0), xi)
+def test_contact_cost_counts_only_the_named_geoms(batched):
+    reset, step = batched  # three copies of one episode: the batch the module compiled
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 3), jnp.tile(jnp.asarray([0.05, 1.0, 0.0, 0.0, 0.1]), (3, 1)))
     costs = []
     for _ in range(40):  # full push toward the wall at x = 0.3 (the box also touches the floor throughout)
-        state = step(state, jnp.asarray([1.0, 0.0]))
-        costs.append(float(state.info["contact_cost"]))
+        state = step(state, jnp.tile(jnp.asarray([1.0, 0.0]), (3, 1)))
+        costs.append(float(state.info["contact_cost"][0]))
     assert costs[0] == 0.0 and max(costs) > 1.0  # floor contact never counts, the wall's does
-    assert float(state.info["control_cost"]) == pytest.approx(1.0)
+    assert float(state.info["control_cost"][0]) == pytest.approx(1.0)
 
 
 def test_make_replace_and_errors(env, tmp_path):
