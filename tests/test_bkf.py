@@ -8,6 +8,7 @@ import optax
 import pytest
 
 import envs
+from conftest import FULL_OPTIMISATION
 from domcur_jax import bkf, model_loss
 from domcur_jax.evaluation import collectors
 
@@ -355,7 +356,7 @@ def trained_spots_model(prediction="affine", context="pair", window=None):
         idx = jax.random.randint(k_idx, (32,), 0, pairs)
         return model_loss.batch_loss(model, config, p.replace(nets=nets), obs[idx], actions[idx], jnp.ones(32), k_loss)[0]
 
-    @jax.jit
+    @functools.partial(jax.jit, compiler_options=FULL_OPTIMISATION)  # minutes of training
     def run(nets):
         def step(carry, k):
             nets, opt_state = carry

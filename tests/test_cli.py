@@ -149,11 +149,12 @@ def test_seeds_train_together_and_match_single_runs(capsys, in_tmp):
 
     assert call(TINY + ["--seed", "0", "--out", "single"], capsys)[0] == 0
     # Batched float arithmetic differs from the single run's in the last bits: the first
-    # iteration is bitwise equal, the state after two within rtol 1e-3 / atol 1e-5.
+    # iteration's metrics agree to rtol 1e-6, the state after two within rtol 1e-3 / atol 1e-5.
     batched_lines = (group / "seed0" / "metrics.jsonl").read_text().splitlines()
     single_lines = (in_tmp / "single" / "metrics.jsonl").read_text().splitlines()
     first_b, first_s = json.loads(batched_lines[0]), json.loads(single_lines[0])
-    assert {k: v for k, v in first_b.items() if k != "wall_s"} == {k: v for k, v in first_s.items() if k != "wall_s"}
+    del first_b["wall_s"], first_s["wall_s"]
+    assert first_b == pytest.approx(first_s, rel=1e-6, abs=1e-9)
     a = _final_state(group / "seed0", "policy")
     b = _final_state(in_tmp / "single", "checkpoints")
     assert int(a.iteration) == int(b.iteration) == 2

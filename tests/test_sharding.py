@@ -25,7 +25,8 @@ TINY = ["--env", "spots", "--num-envs", "8", "--eval-episodes", "6"]
 
 def on_devices(count: int, argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
     """``python argv...`` in a process with ``count`` CPU devices."""
-    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={count}",
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if "device_count" not in f)
+    env = dict(os.environ, XLA_FLAGS=f"{flags} --xla_force_host_platform_device_count={count}",
                PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     return subprocess.run([sys.executable] + argv, cwd=cwd, env=env, capture_output=True, text=True, timeout=900)
 
