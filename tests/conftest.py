@@ -8,9 +8,10 @@ from domcur_jax import compilation_cache, xla_cpu
 
 compilation_cache.enable()
 
-# The tests compile far more than they run: without LLVM's optimisations XLA:CPU
-# compiles them about a third faster. The few long trainings ask for them back per function
-# (``compiler_options=FULL_OPTIMISATION``). Subprocesses inherit the flag through XLA_FLAGS.
+# The tests compile far more than they run: without LLVM's optimisations XLA:CPU compiles
+# them about a third faster. The few long trainings ask for them back per function
+# (``compiler_options=FULL_OPTIMISATION``). Subprocesses inherit the flag through XLA_FLAGS
+# (benchmarks/HISTORY.md#the-test-suites-time-cpu).
 FAST_COMPILE_FLAG = "--xla_backend_optimization_level=0"
 FULL_OPTIMISATION = {"xla_backend_optimization_level": 3}
 
