@@ -105,11 +105,15 @@ class SpotsAndHoneypots(Env):
         obs = self._observe(obs_key, jnp.zeros(2), xi)
         return EnvState.at_reset(obs, xi, physics=key)
 
+    def next_position(self, position: jax.Array, action: jax.Array) -> jax.Array:
+        """Where a step from ``position`` with ``action`` ends: deterministic, clipped by the
+        action limit and the arena's wall (exposed for the Bayes-optimal next-state predictor)."""
+        action = jnp.clip(action, -self.action_limit, self.action_limit)
+        return jnp.clip(position + self.dt * action, -self.arena_half_width, self.arena_half_width)
+
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         action = jnp.clip(action, -self.action_limit, self.action_limit)
-        position = jnp.clip(
-            state.obs[:2] + self.dt * action, -self.arena_half_width, self.arena_half_width
-        )
+        position = self.next_position(state.obs[:2], action)
         key, obs_key = jax.random.split(state.physics)
         obs = self._observe(obs_key, position, state.xi)
         t = state.t + 1

@@ -113,8 +113,9 @@ def _check_n(n: int, T: int, what: str = "posterior") -> None:
         )
 
 
-def _observation_terms(env, obs: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Per-observation contributions (T+1, xi_size): w^2/var, w*(alpha - offset)/var, informs."""
+def observation_terms(env, obs: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Each observation's terms of the posterior, obs (M, 3) -> three (M, xi_size) arrays:
+    w^2/var (precision), w*(alpha - offset)/var (precision times location) and whether it informs."""
     positions, alpha = obs[:, :2], obs[:, 2]
     zeros = jnp.zeros(env.xi_size, obs.dtype)
 
@@ -154,7 +155,7 @@ def posterior(env, obs: jax.Array, n) -> TruncatedNormalPosterior:
 @functools.partial(jax.jit, static_argnums=0)
 def _posterior(env, obs: jax.Array, n: jax.Array) -> TruncatedNormalPosterior:
     T = obs.shape[0] - 1
-    info, shift, informs = _observation_terms(env, obs)
+    info, shift, informs = observation_terms(env, obs)
     used = (jnp.arange(T + 1) <= n)[:, None]
     precision = jnp.sum(jnp.where(used, info, 0.0), axis=0)
     total_shift = jnp.sum(jnp.where(used, shift, 0.0), axis=0)
@@ -415,5 +416,6 @@ __all__ = [
     "log_prob",
     "mean",
     "mean_log_likelihood",
+    "observation_terms",
     "posterior",
 ]
