@@ -161,6 +161,7 @@ def test_end_to_end_spots_writes_tables_figures_and_results(evaluated):
     out = evaluated
     names = collectors.names("spots")
     for name in ["table1_xi_error.md", "table1_xi_error.csv", "table2_next_state.md", "table2_next_state.csv",
+                 "table2_bayes_floor.md", "table2_bayes_floor.csv",
                  "bayes_loglik.png", "bayes_loglik.csv", "xi_error_vs_t.png", "next_state_error_vs_t.png",
                  "validation_curves.png", "next_state_error_by_region.png", "results.json"] + [f"trajectories_{n}.png" for n in names]:
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
@@ -192,6 +193,12 @@ def test_end_to_end_spots_writes_tables_figures_and_results(evaluated):
         assert sum(r["share"] for r in by_region.values()) == pytest.approx(1.0)
         assert sum(r["contribution"] for r in by_region.values()) == pytest.approx(rec["next_state_error_after"][0])
         assert sum(rec["next_state_error_by_dim"][0]) == pytest.approx(rec["next_state_error_after"][0])
+        # Table II's floor, on the same targets: the Bayes-optimal error cannot be reached by a 3-update model
+        floor = rec["next_state_floor_after"]
+        assert floor[1] == rec["next_state_floor_vs_t"][1][lengths.index(50)]
+        assert all(0 < f < e for f, e in zip(floor, rec["next_state_error_after"]))
+        assert results["table2_floor"][name]["values"] == floor
+        assert sum(r["contribution"] for r in rec["next_state_floor_by_region"][0].values()) == pytest.approx(floor[0])
         # the validation curves of both models and the updates they ran
         for model in ("identifier", "next_state"):
             v = rec[f"{model}_validation"][0]

@@ -23,7 +23,10 @@
      Uniform transitions drawn in that episode's domain; it is trained so on the train split
      (32 Uniform targets per episode) and scored on the held-out episodes (64 each): Table II =
      squared error of s' in the env's units, summed over x, y and alpha, after n = 50, with its
-     curve over n, per state dimension and per region (``next_state_error_by_region.png``);
+     curve over n, per state dimension and per region (``next_state_error_by_region.png``).
+     Beside it, Table II's floor: the same quantity for the Bayes-optimal predictor
+     (``bayes_next_state``) on the same context and targets, the least error any model could
+     reach, so a collector's value and the model's shortfall can be told apart;
    - Table II, other envs: the LSTM next-state model is trained on its train split and tested
      on the *reference* collector's held-out split (fetchslide: the task policy; findbox: reach
      into the box; a scene: random), whose own transitions are its context: mean squared error
@@ -41,7 +44,7 @@
      transitions are their 2n observations.
 3. **Outputs** in OUT (``evaluation``): ``table1_xi_error.{md,csv}``,
    ``table2_next_state.{md,csv}`` (mean ± std over seeds, std with ddof=1, 0 for one seed, and
-   every seed's value in the CSV), ``bayes_loglik.{png,csv}`` (spots), ``xi_error_vs_t.png``,
+   every seed's value in the CSV), ``table2_bayes_floor.{md,csv}`` (spots), ``bayes_loglik.{png,csv}`` (spots), ``xi_error_vs_t.png``,
    ``next_state_error_vs_t.png``, ``validation_curves.png``, ``next_state_error_by_region.png``
    (spots), ``trajectories_<collector>.png`` (first seed),
    ``results.json`` (settings, every number, all curves per seed, timings) and ``runs/`` when

@@ -97,6 +97,13 @@ def write_outputs(plan: EvalPlan, protocol: Protocol, labels: dict[str, str], pe
         note=table2_note,
         kept={n: per[n]["next_state_best_step"] for n in names}, kept_of=s.next_state_steps)
     markdown = [table1, table2]
+    floor_rows = [(n, labels[n], per[n]["next_state_floor_after"]) for n in names] if context_table2 else []
+    if floor_rows:
+        markdown.append(tables.write_table(
+            plan.out / "table2_bayes_floor",
+            f"Table II's floor: the Bayes-optimal predictor's error after observing {pred_after} samples",
+            f"{env_title}", floor_rows, "next_state_floor_after", pred_after,
+            note="the same targets and context as Table II; the least error any model reading them could reach"))
     curves_xi = {labels[n]: (np.arange(1, s.sequence_steps + 1), *_curve_stats(per[n]["xi_error_vs_t"])) for n in names}
     plots.error_curves(curves_xi, plan.out / "xi_error_vs_t.png", "transitions seen", "mean ||xi_hat - xi||",
                        title=f"{env_title}: xi identification (held-out, mean ± std over seeds)",
@@ -144,6 +151,7 @@ def write_outputs(plan: EvalPlan, protocol: Protocol, labels: dict[str, str], pe
         "table2": {n: dict(zip(("mean", "std"), tables.spread(v)), values=v,
                            updates_kept=per[n]["next_state_best_step"],
                            updates_run=per[n]["next_state_updates_run"]) for n, _, v in rows2},
+        "table2_floor": {n: dict(zip(("mean", "std"), tables.spread(v)), values=v) for n, _, v in floor_rows},
         "per_collector": per, "timings": timings, "scene": plan.scene,
         "backend": jax.default_backend(), "jax_version": jax.__version__,
     }

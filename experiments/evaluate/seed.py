@@ -18,7 +18,8 @@ METRICS = ("xi_error_after", "mean_guess_error", "xi_error_vs_t", "next_state_er
            "next_state_error_vs_t", "bayes_loglik", "bayes_loglik_episode_std", "final_identifier_loss",
            "final_next_state_loss", "identifier_best_step", "next_state_best_step", "identifier_updates_run",
            "next_state_updates_run", "identifier_validation", "next_state_validation", "next_state_curve_lengths",
-           "next_state_error_by_dim", "next_state_error_by_region")
+           "next_state_error_by_dim", "next_state_error_by_region", "next_state_floor_after",
+           "next_state_floor_vs_t", "next_state_floor_by_region")
 PHASES = ("collect_s", "bayes_s", "identifier_s", "next_state_s")
 
 
@@ -31,6 +32,24 @@ class SeedResult:
 def tasks_per_seed(protocol: Protocol) -> int:
     """Progress steps of one seed: collect, identifier and next-state model per collector, Bayes once."""
     return 3 * len(protocol.collectors) + (1 if protocol.bayes_ns else 0)
+
+
+def collector_key(seed: int, index: int):
+    """The key of the ``index``-th collector's episodes at ``seed`` (its place in the table order)."""
+    import jax
+
+    return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), 7), index)
+
+
+def split_episodes(seed: int, index: int, data, sequence_steps: int):
+    """(train, held) of the ``index``-th collector's episodes at ``seed``, each cut to ``sequence_steps``."""
+    import jax
+
+    from domcur_jax.evaluation.collectors import truncate
+    from domcur_jax.evaluation.dataset import split
+
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), 1000 + index)
+    return split(truncate(data, sequence_steps), TRAIN_FRACTION, key)
 
 
 def bayes_log_likelihoods(env: Any, data, ns, chunk: int = 512):
@@ -99,19 +118,19 @@ def spots_table2_record(env: Any, train, held, config, seed: int, after: int) ->
             "next_state_curve_lengths": r["curve_lengths"], "next_state_error_by_dim": r["error_by_dim"],
             "next_state_error_by_region": r["error_by_region"], "next_state_best_step": r["best_step"],
             "next_state_updates_run": r["updates_run"],
-            "next_state_validation": {"steps": r["validation_steps"], "losses": r["validation_losses"]}}
+            "next_state_validation": {"steps": r["validation_steps"], "losses": r["validation_losses"]},
+            "next_state_floor_after": r["floor_after"], "next_state_floor_vs_t": r["floor_vs_n"],
+            "next_state_floor_by_region": r["floor_by_region"]}
 
 
 def evaluate_seed(seed: int, protocol: Protocol, env: Any, collect: Mapping[str, Collect],
                   labels: Mapping[str, str], bar: Any, figures: Path | None = None) -> SeedResult:
     """Seed ``seed`` of the evaluation; ``bar`` is a tqdm bar advanced once per task, ``figures``
     (if given) receives each collector's trajectory figure."""
-    import jax
     import numpy as np
 
     from domcur_jax.evaluation import sequence_models as sm
     from domcur_jax.evaluation.collectors import truncate
-    from domcur_jax.evaluation.dataset import split
 
     s = protocol.settings
     seconds = dict.fromkeys(PHASES, 0.0)
@@ -125,11 +144,10 @@ def evaluate_seed(seed: int, protocol: Protocol, env: Any, collect: Mapping[str,
         seconds[phase] += time.time() - t0
         bar.update(1)
 
-    key = jax.random.fold_in(jax.random.PRNGKey(seed), 7)
     data, info = {}, {}
     for i, name in enumerate(protocol.collectors):
         with task(f"collect {name}", "collect_s"):
-            data[name], info[name] = collect[name](env, s.episodes, jax.random.fold_in(key, i))
+            data[name], info[name] = collect[name](env, s.episodes, collector_key(seed, i))
     if figures is not None:
         for name in protocol.collectors:
             trajectory_figure(protocol.env_name, env, labels[name], data[name], info[name],
@@ -140,10 +158,7 @@ def evaluate_seed(seed: int, protocol: Protocol, env: Any, collect: Mapping[str,
                 ll = bayes_log_likelihoods(env, data[name], protocol.bayes_ns)
                 per[name]["bayes_loglik"] = [float(v) for v in ll.mean(axis=0)]
                 per[name]["bayes_loglik_episode_std"] = [float(v) for v in ll.std(axis=0)]
-    splits = {}
-    for i, name in enumerate(protocol.collectors):
-        d = truncate(data[name], s.sequence_steps)
-        splits[name] = split(d, TRAIN_FRACTION, jax.random.fold_in(jax.random.PRNGKey(seed), 1000 + i))
+    splits = {name: split_episodes(seed, i, data[name], s.sequence_steps) for i, name in enumerate(protocol.collectors)}
     ref_test = splits[protocol.reference][1]
     common = sm.delta_statistics(truncate(data[protocol.reference], s.sequence_steps))
     stopping = dict(eval_every=s.eval_every, min_rel_improvement=s.min_rel_improvement, lr_decays=s.lr_decays,
