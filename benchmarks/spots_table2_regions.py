@@ -24,7 +24,6 @@ import json
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
 import envs
@@ -33,12 +32,12 @@ from domcur_jax import compilation_cache
 from domcur_jax.evaluation import context_prediction as cp
 from domcur_jax.evaluation import sequence_models as sm
 from domcur_jax.evaluation import spots_table2
-from domcur_jax.evaluation.collectors import truncate
-from domcur_jax.evaluation.dataset import split, transition_arrays
+from domcur_jax.evaluation.dataset import transition_arrays
 from domcur_jax.evaluation.spots_reference import errors_by_region, transition_regions
 from experiments import collectors as registry
 from experiments import plots
-from experiments.evaluate.settings import TRAIN_FRACTION, default_settings
+from experiments.evaluate.seed import collector_key, split_episodes
+from experiments.evaluate.settings import default_settings
 from experiments.run_dir import load_policy, read_run
 
 OWN_CONTEXT_FROM = 25  # the own-context model's test transitions start after this many observed
@@ -72,13 +71,12 @@ def main(argv: list[str] | None = None) -> None:
         policies[run.method] = load_policy(run, "spots", {})
     sources = registry.Sources(policies=policies, random_action_std=1.0)
     names = [n for n in registry.names("spots") if n in args.collectors]
-    seed, key = args.seed, jax.random.fold_in(jax.random.PRNGKey(args.seed), 7)
+    seed = args.seed
     splits = {}
     for i, name in enumerate(registry.names("spots")):  # the evaluation's keys, whatever the subset
         if name in names:
-            data, _ = registry.REGISTRY["spots"][name].build(sources)(env, episodes, jax.random.fold_in(key, i))
-            splits[name] = split(truncate(data, settings.sequence_steps), TRAIN_FRACTION,
-                                 jax.random.fold_in(jax.random.PRNGKey(seed), 1000 + i))
+            data, _ = registry.REGISTRY["spots"][name].build(sources)(env, episodes, collector_key(seed, i))
+            splits[name] = split_episodes(seed, i, data, settings.sequence_steps)
     steps = args.steps or settings.next_state_steps
     common_args = dict(batch_size=settings.batch_size, seed=seed, learning_rate=settings.next_state_lr,
                        steps=steps, eval_every=settings.eval_every, patience=settings.next_state_patience,
