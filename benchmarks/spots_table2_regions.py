@@ -1,7 +1,8 @@
 """Where spots' Table II error comes from, under the old and the paper's protocol, per region.
 
     python -m benchmarks.spots_table2_regions --runs DC_RUN [CURIOSITY_RUN] [--collectors NAME ...]
-        [--episodes 4800] [--seed 0] [--steps 1000] [--out DIR]
+        [--episodes 4800] [--seed 0] [--steps 1000] [--lstm-size 64] [--post-hidden 256 256 256]
+        [--no-own] [--out DIR]
 
 Per collector (one seed; the evaluation's split, sequence length and settings):
 
@@ -9,7 +10,10 @@ Per collector (one seed; the evaluation's split, sequence length and settings):
   (``sequence_models.train_next_state``) trained on the collector's train split, then run on the
   Uniform held-out episodes, whose own transitions are its context;
 - **collector context** (the paper's, ``spots_table2``): adapt on the collector's held-out
-  episode, predict Uniform transitions of the same domain.
+  episode, predict Uniform transitions of the same domain; its model has the evaluation's sizes
+  unless ``--lstm-size`` / ``--post-hidden`` say otherwise, and its record has the error curve
+  over context lengths and the Bayes floor of the same targets (``floor_*``). ``--no-own``
+  skips the own-context model.
 
 For both, the squared error of the predicted s' in env units (summed over x, y, alpha) of each
 Uniform test transition is split by ``spots_reference.REGIONS``. The own-context model's
@@ -58,6 +62,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--episodes", type=int, default=None)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--steps", type=int, default=None, help="budget of both models (default: the cpu preset's)")
+    p.add_argument("--lstm-size", type=int, default=None, help="the context model's LSTM (default: the preset's)")
+    p.add_argument("--post-hidden", type=int, nargs="+", default=None,
+                   help="the context model's prediction MLP widths (default: the preset's)")
+    p.add_argument("--no-own", action="store_true", help="skip the own-context model")
     p.add_argument("--out", default="/tmp/spots_table2_regions")
     args = p.parse_args(argv)
     compilation_cache.enable()
@@ -82,21 +90,31 @@ def main(argv: list[str] | None = None) -> None:
                        steps=steps, eval_every=settings.eval_every, patience=settings.next_state_patience,
                        min_rel_improvement=settings.min_rel_improvement, lr_decays=settings.lr_decays,
                        lr_decay_factor=settings.lr_decay_factor)
+    sizes = {**settings.next_state_sizes(), **({"lstm_size": args.lstm_size} if args.lstm_size else {}),
+             **({"post_hidden": tuple(args.post_hidden)} if args.post_hidden else {})}
     uniform_held = splits["uniform"][1]
-    result = {"collectors": names, "episodes": episodes, "seed": seed, "steps": steps, "own": {}, "collector": {}}
+    result = {"collectors": names, "episodes": episodes, "seed": seed, "steps": steps, "sizes": sizes,
+              "own": {}, "collector": {}}
     for name in names:
         train, held = splits[name]
-        own = sm.train_next_state(train, sm.NextStateConfig(**common_args))
-        squared, regions, after50 = own_context_errors(env, own, uniform_held)
-        result["own"][name] = {"error_after_50": after50, "error_from_25": float(squared.mean()),
-                               "by_region": errors_by_region(squared, regions),
-                               "best_step": own.validation.best_step, "updates_run": own.validation.updates_run}
-        record = spots_table2.evaluate_collector(env, train, held, cp.ContextPredictionConfig(**common_args), seed)
-        result["collector"][name] = {"error_after_50": record["error_after"], "by_region": record["error_by_region"],
-                                     "by_dim": record["error_by_dim"], "best_step": record["best_step"],
-                                     "updates_run": record["updates_run"]}
-        print(f"{name}: own context {after50:.3f} (25..T: {squared.mean():.3f}), "
-              f"collector context {record['error_after']:.3f}", flush=True)
+        if not args.no_own:
+            own = sm.train_next_state(train, sm.NextStateConfig(**common_args))
+            squared, regions, after50 = own_context_errors(env, own, uniform_held)
+            result["own"][name] = {"error_after_50": after50, "error_from_25": float(squared.mean()),
+                                   "by_region": errors_by_region(squared, regions),
+                                   "best_step": own.validation.best_step, "updates_run": own.validation.updates_run}
+            print(f"{name}: own context {after50:.3f} (25..T: {squared.mean():.3f})", flush=True)
+        t_model = time.time()
+        record = spots_table2.evaluate_collector(env, train, held, cp.ContextPredictionConfig(**common_args, **sizes),
+                                                 seed)
+        result["collector"][name] = {
+            "error_after_50": record["error_after"], "by_region": record["error_by_region"],
+            "by_dim": record["error_by_dim"], "best_step": record["best_step"], "updates_run": record["updates_run"],
+            "curve_lengths": record["curve_lengths"], "error_vs_n": record["error_vs_n"],
+            "floor_after_50": record["floor_after"], "floor_vs_n": record["floor_vs_n"],
+            "floor_by_region": record["floor_by_region"], "seconds": round(time.time() - t_model, 1)}
+        print(f"{name}: collector context {record['error_after']:.3f} (with none {record['error_vs_n'][0]:.3f}), "
+              f"Bayes floor {record['floor_after']:.3f}", flush=True)
     result.update(common.metadata(), seconds=round(time.time() - t0, 1))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -104,6 +122,8 @@ def main(argv: list[str] | None = None) -> None:
     labels = {n: registry.label("spots", n) for n in names}
     for which, title in (("own", "own context: trained on the collector, adapts on Uniform"),
                          ("collector", "collector context: adapts on the collector's episode")):
+        if not result[which]:
+            continue
         plots.region_errors({labels[n]: {r: v["contribution"] for r, v in result[which][n]["by_region"].items()}
                              for n in names}, out / f"regions_{which}.png",
                             title=f"Uniform test transitions, {title}",

@@ -104,6 +104,20 @@ def test_paper_preset_trains_paper_policies_and_sizes_the_evaluation_like_auto(t
     assert not (tmp_path / "e").exists()  # planning writes nothing
 
 
+def test_the_spots_context_model_gets_the_presets_sizes_and_other_envs_keep_the_defaults():
+    from domcur_jax.evaluation.sequence_models import NextStateConfig
+    from experiments.evaluate.seed import context_config, model_configs
+    from experiments.evaluate.settings import default_settings
+
+    for preset in ("cpu", "gpu"):
+        _, next_state = model_configs(default_settings("spots", preset), seed=3)
+        context = context_config(next_state)
+        assert (context.lstm_size, context.post_hidden, context.seed) == (64, (256, 256, 256), 3)
+        assert context.steps == default_settings("spots", preset).next_state_steps
+    _, findbox = model_configs(default_settings("findbox", "cpu"), seed=0)
+    assert (findbox.lstm_size, findbox.post_hidden) == (NextStateConfig.lstm_size, NextStateConfig.post_hidden)
+
+
 def test_train_config_round_trips_through_config_json():
     from experiments.configs import presets
     from experiments.run_dir import train_config_from_record

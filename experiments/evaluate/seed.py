@@ -106,13 +106,33 @@ def validation_curve(validation) -> dict[str, list]:
             "losses": [float(x) for x in np.asarray(validation.losses)]}
 
 
+def model_configs(s, seed: int):
+    """(IdentifierConfig, NextStateConfig) of one seed's evaluators from the ``EvalSettings``."""
+    from domcur_jax.evaluation import sequence_models as sm
+
+    stopping = dict(eval_every=s.eval_every, min_rel_improvement=s.min_rel_improvement, lr_decays=s.lr_decays,
+                    lr_decay_factor=s.lr_decay_factor)
+    identifier = sm.IdentifierConfig(steps=s.identifier_steps, batch_size=s.identifier_batch_size or s.batch_size,
+                                     seed=seed, learning_rate=s.identifier_lr, input_noise=s.identifier_noise,
+                                     patience=s.identifier_patience, **stopping)
+    next_state = sm.NextStateConfig(steps=s.next_state_steps, batch_size=s.batch_size, seed=seed,
+                                    learning_rate=s.next_state_lr, patience=s.next_state_patience,
+                                    **s.next_state_sizes(), **stopping)
+    return identifier, next_state
+
+
+def context_config(config):
+    """The ``ContextPredictionConfig`` with every field of a ``NextStateConfig``."""
+    from domcur_jax.evaluation import context_prediction as cp
+
+    return cp.ContextPredictionConfig(**{f.name: getattr(config, f.name) for f in dataclasses.fields(config)})
+
+
 def spots_table2_record(env: Any, train, held, config, seed: int, after: int) -> dict[str, Any]:
     """Table II's metrics of one collector on spots (``domcur_jax.evaluation.spots_table2``)."""
-    from domcur_jax.evaluation import context_prediction as cp
     from domcur_jax.evaluation import spots_table2
 
-    fields = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
-    r = spots_table2.evaluate_collector(env, train, held, cp.ContextPredictionConfig(**fields), seed,
+    r = spots_table2.evaluate_collector(env, train, held, context_config(config), seed,
                                         spots_table2.Table2Settings(after=after))
     return {"next_state_error_after": r["error_after"], "next_state_error_vs_t": r["error_vs_n"],
             "next_state_curve_lengths": r["curve_lengths"], "next_state_error_by_dim": r["error_by_dim"],
@@ -161,13 +181,7 @@ def evaluate_seed(seed: int, protocol: Protocol, env: Any, collect: Mapping[str,
     splits = {name: split_episodes(seed, i, data[name], s.sequence_steps) for i, name in enumerate(protocol.collectors)}
     ref_test = splits[protocol.reference][1]
     common = sm.delta_statistics(truncate(data[protocol.reference], s.sequence_steps))
-    stopping = dict(eval_every=s.eval_every, min_rel_improvement=s.min_rel_improvement, lr_decays=s.lr_decays,
-                    lr_decay_factor=s.lr_decay_factor)
-    id_config = sm.IdentifierConfig(steps=s.identifier_steps, batch_size=s.identifier_batch_size or s.batch_size,
-                                    seed=seed, learning_rate=s.identifier_lr, input_noise=s.identifier_noise,
-                                    patience=s.identifier_patience, **stopping)
-    ns_config = sm.NextStateConfig(steps=s.next_state_steps, batch_size=s.batch_size, seed=seed,
-                                   learning_rate=s.next_state_lr, patience=s.next_state_patience, **stopping)
+    id_config, ns_config = model_configs(s, seed)
     for name in protocol.collectors:
         train, held = splits[name]
         rec = per[name]

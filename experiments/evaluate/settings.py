@@ -42,18 +42,27 @@ class EvalSettings:
     min_rel_improvement: float = 0.0  # of the validation loss, for a check to count as an improvement
     lr_decays: int = 0  # plateaus met by a smaller learning rate before stopping
     lr_decay_factor: float = 0.3  # of the learning rate at each of them
+    next_state_lstm_size: int | None = None  # the next-state model's sizes (None: its config's default)
+    next_state_post_hidden: tuple[int, ...] | None = None
+
+    def next_state_sizes(self) -> dict:
+        """The next-state model's size fields that this evaluation sets."""
+        sizes = {"lstm_size": self.next_state_lstm_size, "post_hidden": self.next_state_post_hidden}
+        return {k: v for k, v in sizes.items() if v is not None}
 
 
 def default_settings(env_name: str, preset: str) -> EvalSettings:
     gpu = preset == "gpu"
     if env_name == "spots":
+        # Table II's context model needs this width to use its context at all (docs/paper.md, deviations).
+        sizes = dict(next_state_lstm_size=64, next_state_post_hidden=(256, 256, 256))
         if gpu:
             return EvalSettings(episodes=8000, seeds=3, episode_length=500, sequence_steps=100,
-                                identifier_steps=3000, next_state_steps=2000, batch_size=256)
+                                identifier_steps=3000, next_state_steps=2000, batch_size=256, **sizes)
         return EvalSettings(episodes=16000, seeds=2, episode_length=500, sequence_steps=60,
                             identifier_steps=8000, next_state_steps=6000, batch_size=64,
                             identifier_patience=3, next_state_patience=2, eval_every=200,
-                            min_rel_improvement=0.005, lr_decays=2)
+                            min_rel_improvement=0.005, lr_decays=2, **sizes)
     if env_name == "fetchslide":
         # The paper regularises the friction identifier with small Gaussian noise on the state
         # (variance 4e-4); here 0.02 std on the normalised inputs.
