@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -79,6 +80,10 @@ def main(argv: list[str] | None = None) -> None:
         policies[run.method] = load_policy(run, "spots", {})
     sources = registry.Sources(policies=policies, random_action_std=1.0)
     names = [n for n in registry.names("spots") if n in args.collectors]
+    if not args.no_own and "uniform" not in names:
+        print("error: the own-context model is tested on Uniform's held-out episodes: "
+              "add uniform to --collectors or pass --no-own", file=sys.stderr)
+        raise SystemExit(2)
     seed = args.seed
     splits = {}
     for i, name in enumerate(registry.names("spots")):  # the evaluation's keys, whatever the subset
@@ -92,7 +97,7 @@ def main(argv: list[str] | None = None) -> None:
                        lr_decay_factor=settings.lr_decay_factor)
     sizes = {**settings.next_state_sizes(), **({"lstm_size": args.lstm_size} if args.lstm_size else {}),
              **({"post_hidden": tuple(args.post_hidden)} if args.post_hidden else {})}
-    uniform_held = splits["uniform"][1]
+    uniform_held = None if args.no_own else splits["uniform"][1]
     result = {"collectors": names, "episodes": episodes, "seed": seed, "steps": steps, "sizes": sizes,
               "own": {}, "collector": {}}
     for name in names:

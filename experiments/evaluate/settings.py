@@ -1,8 +1,8 @@
 """Sizes of an evaluation (``EvalSettings``, per env and preset) and what it measures (``Protocol``).
 
-The cpu preset fits ``--env spots`` into 30 minutes on 2 CPU cores, its two policies trained
-included: 500-step episodes (the Bayes figure needs n = 500), of which the sequence models see
-the first 100 transitions (the tables need 50; an LSTM update costs ~T). The gpu preset has
+The spots cpu preset: 500-step episodes (the Bayes figure needs n = 500), of which the sequence
+models see the first 60 transitions (the tables need 50; an LSTM update costs ~T); what it costs
+on 2 CPU cores is in docs/usage.md ("The paper's evaluation"). The gpu preset has
 more episodes and larger batches; the LSTMs are sequential in T, so a GPU mostly buys the
 batch. fetchslide and findbox are smoke-sized on the cpu preset: use a GPU for their tables.
 What the sizes cost and give: benchmarks/HISTORY.md, "The paper's evaluation on spots".
