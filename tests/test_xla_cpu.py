@@ -54,3 +54,16 @@ def test_mjx_environments_say_so(name):
     import envs
 
     assert envs.env_class(name).uses_mjx and not envs.env_class("spots").uses_mjx
+
+
+def test_with_an_accelerator_plugin_installed_the_cpu_flags_stay_out(monkeypatch):
+    class Plugin:
+        name = "xla_cuda12"
+
+    monkeypatch.setattr(xla_cpu.importlib.metadata, "entry_points", lambda group: [Plugin()] if group == "jax_plugins" else [])
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
+    monkeypatch.delenv("JAX_PLATFORMS", raising=False)
+    assert xla_cpu.accelerator_plugins() == ["xla_cuda12"]
+    assert xla_cpu.use_mjx_flags() is True and os.environ["XLA_FLAGS"] == "--xla_cpu_enable_fast_math=false"
+    monkeypatch.setenv("JAX_PLATFORMS", "cpu")  # the CPU alone: the plugin does not count
+    assert xla_cpu.accelerator_plugins() == []
