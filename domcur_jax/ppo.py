@@ -134,6 +134,37 @@ def sample_action(
     return action_from_noise(params, config, x, jax.random.normal(key, x.shape[:-1] + params.log_std.shape))
 
 
+def _reverse_discounted_sum(x: jax.Array, decay: jax.Array) -> jax.Array:
+    """y_t = x_t + decay_t * y_{t+1} along axis 0, with y_T = 0: one reverse scan over T."""
+
+    def backward(carry: jax.Array, xs: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
+        y = xs[0] + xs[1] * carry
+        return y, y
+
+    _, y = jax.lax.scan(backward, jnp.zeros_like(x[0]), (x, decay), reverse=True)
+    return y
+
+
+def _gae_terms(
+    rewards: jax.Array, values: jax.Array, terminal: jax.Array, gamma: float, lam: float, with_return: bool
+) -> tuple[jax.Array, ...]:
+    """GAE split by linearity, A = A_r / sigma + A_v for rewards scaled by 1 / sigma, in one scan.
+
+    A_r is the (gamma lam)-discounted sum of raw rewards and A_v of gamma V_{t+1} - V_t, both
+    cut at terminal steps. With ``with_return`` a third channel is the discounted return
+    g_t = r_t + gamma g_{t+1} (not cut at terminal steps) that sets sigma.
+    """
+    not_terminal = 1.0 - terminal.astype(rewards.dtype)
+    trace = gamma * lam * not_terminal
+    channels = [rewards, gamma * values[1:] * not_terminal - values[:-1]]
+    decays = [trace, trace]
+    if with_return:  # static
+        channels.append(rewards)
+        decays.append(jnp.full_like(rewards, gamma))
+    sums = _reverse_discounted_sum(jnp.stack(channels, axis=1), jnp.stack(decays, axis=1))
+    return tuple(sums[:, i] for i in range(len(channels)))
+
+
 def gae(
     rewards: jax.Array, values: jax.Array, terminal: jax.Array, gamma: float, lam: float
 ) -> tuple[jax.Array, jax.Array]:
@@ -142,18 +173,26 @@ def gae(
     rewards (T, ...), values (T+1, ...) with the bootstrap value last, terminal (T, ...)
     True where the episode ends after step t (no bootstrap). Returns (advantages, returns).
     """
-    not_terminal = 1.0 - terminal.astype(rewards.dtype)
-    deltas = rewards + gamma * values[1:] * not_terminal - values[:-1]
-
-    def backward(carry: jax.Array, xs: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
-        delta, nt = xs
-        advantage = delta + gamma * lam * nt * carry
-        return advantage, advantage
-
-    _, advantages = jax.lax.scan(
-        backward, jnp.zeros_like(rewards[0]), (deltas, not_terminal), reverse=True
-    )
+    reward_part, value_part = _gae_terms(rewards, values, terminal, gamma, lam, with_return=False)
+    advantages = reward_part + value_part
     return advantages, advantages + values[:-1]
+
+
+def normalized_gae(
+    rewards: jax.Array,
+    values: jax.Array,
+    terminal: jax.Array,
+    weights: jax.Array,
+    return_stats: RunningStats,
+    gamma: float,
+    lam: float,
+) -> tuple[jax.Array, jax.Array, RunningStats]:
+    """``gae`` of the rewards divided by the running std of discounted returns, which this batch
+    (its ``weights`` > 0 steps) updates first. Returns (advantages, returns, return_stats)."""
+    reward_part, value_part, discounted = _gae_terms(rewards, values, terminal, gamma, lam, with_return=True)
+    return_stats = return_stats.merge(discounted, weights)
+    advantages = reward_part / return_stats.std + value_part
+    return advantages, advantages + values[:-1], return_stats
 
 
 def _weighted_mean(x: jax.Array, w: jax.Array) -> jax.Array:
@@ -252,17 +291,6 @@ def update(
     return params, opt_state, jax.tree.map(jnp.mean, infos)
 
 
-def normalize_rewards(
-    rewards: jax.Array, weights: jax.Array, return_stats: RunningStats, gamma: float
-) -> tuple[jax.Array, RunningStats]:
-    """Rewards (T, B) divided by the running std of discounted returns, which this batch updates."""
-    _, discounted = jax.lax.scan(
-        lambda g, x: (x + gamma * g,) * 2, jnp.zeros_like(rewards[0]), rewards, reverse=True
-    )
-    return_stats = return_stats.merge(discounted, weights)
-    return rewards / return_stats.std, return_stats
-
-
 def learn(
     params: PPOParams,
     opt_state: optax.OptState,
@@ -276,15 +304,18 @@ def learn(
     reward_normalization: bool = True,
     place: Callable[[PPOBatch], PPOBatch] = lambda mb: mb,
 ) -> tuple[PPOParams, optax.OptState, RunningStats, dict]:
-    """One PPO iteration on time-major trajectories: (optionally) normalise the rewards,
-    GAE with the current value net, flatten, then ``update`` (``place`` as there)."""
+    """One PPO iteration on time-major trajectories: GAE with the current value net (of
+    optionally normalised rewards), flatten, then ``update`` (``place`` as there)."""
     t = trajectories
-    rewards = t.rewards
-    if reward_normalization:
-        rewards, return_stats = normalize_rewards(rewards, t.weights, return_stats, config.gamma)
     values = value(params, config, t.inputs)
     values = jnp.concatenate([values, jnp.zeros_like(values[:1])])  # no bootstrap after the last step
-    advantages, returns = gae(rewards, values, t.terminal, config.gamma, config.gae_lambda)
+    gamma, lam = config.gamma, config.gae_lambda
+    if reward_normalization:
+        advantages, returns, return_stats = normalized_gae(
+            t.rewards, values, t.terminal, t.weights, return_stats, gamma, lam
+        )
+    else:
+        advantages, returns = gae(t.rewards, values, t.terminal, gamma, lam)
     flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
     batch = PPOBatch(
         inputs=flat(t.inputs), actions=flat(t.actions), log_probs=flat(t.log_probs),
