@@ -6,7 +6,8 @@ Three parts:
    A large r_t tells the filter "this transition is noise", which is how the model can
    ignore the honeypot while learning from the spots;
 2. the belief update U: a Kalman filter on z with diagonal belief phi = (mu, P),
-   K = P / (P + r), mu <- mu + K (m - mu), P <- (1 - K) P + q;
+   K = P / (P + r), mu <- mu + K (m - mu), P <- (1 - K) P + q (``domcur_jax.kalman``: one
+   step in the rollout, a whole sequence in parallel over time in the loss);
 3. prediction network f(s, a, phi) -> the normalised target (see "Prediction" below).
 
 The target is what the model predicts, measures and is scored on: s' - s ("delta", the
@@ -34,7 +35,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from domcur_jax import heads
+from domcur_jax import heads, kalman
 from domcur_jax.networks import MLP
 from domcur_jax.normalizer import RunningStats
 
@@ -209,11 +210,8 @@ class BKF:
         return m, jax.nn.softplus(r_raw + shift) + self.min_noise
 
     def kalman_update(self, belief: Belief, m: jax.Array, r: jax.Array) -> Belief:
-        gain = belief.var / (belief.var + r)
-        return Belief(
-            mean=belief.mean + gain * (m - belief.mean),
-            var=(1.0 - gain) * belief.var + self.process_noise,
-        )
+        mean, var = kalman.update(belief.mean, belief.var, m, r, self.process_noise)
+        return Belief(mean=mean, var=var)
 
     def update(
         self, params: ModelParams, belief: Belief, s: jax.Array, a: jax.Array, s_next: jax.Array
@@ -259,26 +257,29 @@ class BKF:
         self, params: ModelParams, obs: jax.Array, actions: jax.Array
     ) -> tuple[jax.Array, jax.Array, Belief]:
         """``observe`` along one episode from the prior: (eps_pre (T,), eps_post (T,), phi_T)
-        for ``obs (T+1, obs)``, ``actions (T, act)``, as the rollout computes them."""
+        for ``obs (T+1, obs)``, ``actions (T, act)``, as the rollout computes them; the beliefs
+        come from ``filter_sequence`` (parallel over time)."""
+        s, s_next = obs[:-1], obs[1:]
+        beliefs = self.filter_sequence(params, s, actions, s_next)
 
-        def step(belief: Belief, transition: tuple[jax.Array, jax.Array, jax.Array]):
-            pre, post, belief = self.observe(params, belief, *transition)
-            return belief, (pre, post)
+        def errors(s, a, s_next, before: Belief, after: Belief) -> tuple[jax.Array, jax.Array]:
+            error = self.head.error_given_input(
+                params.nets["predict"], self._inputs(params.stats, s, a), self._target(params, s, a, s_next)
+            )
+            return error(before.mean, jnp.log(before.var)), error(after.mean, jnp.log(after.var))
 
-        final, (pre, post) = jax.lax.scan(step, self.prior(params), (obs[:-1], actions, obs[1:]))
-        return pre, post, final
+        before = jax.tree.map(lambda x: x[:-1], beliefs)
+        after = jax.tree.map(lambda x: x[1:], beliefs)
+        pre, post = jax.vmap(errors)(s, actions, s_next, before, after)
+        return pre, post, jax.tree.map(lambda x: x[-1], beliefs)
 
     # --- training -----------------------------------------------------------------
     def filter_sequence(
         self, params: ModelParams, s: jax.Array, a: jax.Array, s_next: jax.Array
     ) -> Belief:
-        """Beliefs phi_0..phi_H after 0..H transitions of one sequence: leaves (H+1, latent)."""
+        """Beliefs phi_0..phi_H after 0..H transitions of one sequence: leaves (H+1, latent),
+        filtered in parallel over time (``kalman.filter_beliefs``)."""
         m, r = self.measure(params, s, a, s_next)  # batched over the sequence
-
-        def step(belief: Belief, mr: tuple[jax.Array, jax.Array]) -> tuple[Belief, Belief]:
-            new = self.kalman_update(belief, *mr)
-            return new, new
-
         prior = self.prior(params)
-        _, beliefs = jax.lax.scan(step, prior, (m, r))
-        return jax.tree.map(lambda p, b: jnp.concatenate([p[None], b]), prior, beliefs)
+        mean, var = kalman.filter_beliefs(prior.mean, prior.var, m, r, self.process_noise)
+        return Belief(mean=mean, var=var)
