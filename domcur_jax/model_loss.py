@@ -27,6 +27,12 @@ def _score(
     return error, _belief_penalty(beliefs.mean, belief_l2)
 
 
+def _subsample(key: jax.Array, n: int, k: int) -> jax.Array:
+    """``k`` distinct indices of ``range(n)`` drawn at random; all of them, in order and with no
+    draw, when ``k >= n`` (every sum over them is then the same)."""
+    return jnp.arange(n) if k >= n else jax.random.permutation(key, n)[:k]
+
+
 def _belief_penalty(means: jax.Array, belief_l2: float) -> jax.Array:
     """The L2 term beta * mean_k ||mu_k||^2 on the scored beliefs."""
     return belief_l2 * jnp.mean(jnp.sum(means**2, axis=-1))
@@ -55,8 +61,8 @@ def pair_loss(
     num_targets = min(num_targets, target_actions.shape[0])
     k_belief, k_target = jax.random.split(key)
     beliefs = model.filter_sequence(params, context_obs[:-1], context_actions, context_obs[1:])
-    chosen_beliefs = jax.random.permutation(k_belief, steps + 1)[:num_beliefs]
-    chosen = jax.random.permutation(k_target, target_actions.shape[0])[:num_targets]
+    chosen_beliefs = _subsample(k_belief, steps + 1, num_beliefs)
+    chosen = _subsample(k_target, target_actions.shape[0], num_targets)
     ts, ta, tn = target_obs[:-1][chosen], target_actions[chosen], target_obs[1:][chosen]
     return _score(model, params, _take(beliefs, chosen_beliefs), ts, ta, tn, belief_l2, jax.random.fold_in(key, 2))
 
@@ -113,7 +119,7 @@ def causal_loss(
     num_targets = min(num_targets, steps)
     k_belief, k_target = jax.random.split(key)
     beliefs = model.filter_sequence(params, obs[:-1], actions, obs[1:])
-    n = jax.random.permutation(k_target, steps)[:num_targets]
+    n = _subsample(k_target, steps, num_targets)
     x = model._inputs(params.stats, obs[:-1][n], actions[n])
     target = model._target(params, obs[:-1][n], actions[n], obs[1:][n])
     predict_params = params.nets["predict"]
@@ -125,7 +131,7 @@ def causal_loss(
         errors = model.head.window_errors(predict_params, x, target, past.mean, jnp.log(past.var))
         pred = jnp.sum(errors * exists) / jnp.maximum(jnp.sum(exists), 1)
         return pred, _belief_penalty(beliefs.mean, belief_l2)
-    t = jnp.sort(jax.random.permutation(k_belief, steps + 1)[:num_beliefs])
+    t = jnp.sort(_subsample(k_belief, steps + 1, num_beliefs))
     sampled = _take(beliefs, t)
     # With t sorted, target n's past beliefs (t <= n) are a prefix of the sample.
     count = jnp.searchsorted(t, n, side="right")  # (N,) beliefs with t <= n
