@@ -10,7 +10,12 @@ it ends (small JSON, figures and lean policy exports; never full checkpoints):
                  directories), then benchmarks/results/findbox_seeds_gpu.json's rows
   findbox_eval   Tables I and II of findbox on seed 0's domain-curiosity policy, from this
                  session's findbox_train or from ``--policies`` (an unpacked findbox_train)
-  peers          benchmarks.peers: findbox at 2048 envs, spots at 4096 and 16384
+  peers          benchmarks.peers: findbox at 2048 envs, spots at 4096 and 16384; Brax's PPO
+                 with episode-length unrolls and with 10-step unrolls at the same gradient work
+  profile        benchmarks.profile_step: a jax.profiler trace of the train_step (PPO phase,
+                 cold compile) of spots at 4096 envs (3 iterations) and findbox at 2048 (1):
+                 each summary JSON (compile, iteration seconds, top ops by device time), and
+                 each perfetto trace of at most 6 MiB (larger traces stay under --work)
   fetchslide     the fetchslide Tables I and II (its gpu preset's policies trained there)
   spots          the spots gpu preset, end to end
   findbox_probe  benchmarks.findbox_model_probe at its gpu size, the preset's model and the pair loss
@@ -33,6 +38,7 @@ import subprocess
 import sys
 import tarfile
 import time
+from collections.abc import Iterable
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -49,6 +55,8 @@ class Sizes:
     findbox_eval: tuple[str, ...]
     peers_findbox: tuple[str, ...]
     peers_spots: tuple[str, ...]
+    profile_spots: tuple[str, ...]
+    profile_findbox: tuple[str, ...]
     fetchslide: tuple[str, ...]
     spots: tuple[str, ...]
     findbox_probe: tuple[str, ...]
@@ -70,13 +78,15 @@ class Context:
 
 
 GPU = Sizes(
-    expected_s={"findbox_train": 420, "findbox_eval": 300, "peers": 420, "fetchslide": 540, "spots": 480,
-                "findbox_probe": 240, "env_throughput": 280},  # on one H100
+    expected_s={"findbox_train": 420, "findbox_eval": 300, "peers": 420, "profile": 300, "fetchslide": 540,
+                "spots": 480, "findbox_probe": 240, "env_throughput": 280},  # on one H100
     seeds=("0", "1", "2", "3"),
     findbox_train=("--preset", "gpu"),
     findbox_eval=("--preset", "gpu", "--episodes", "2000", "--evaluator-steps", "1500"),
     peers_findbox=("--num-envs", "2048"),
     peers_spots=("--num-envs", "4096", "16384"),
+    profile_spots=("--num-envs", "4096", "--warmup", "2", "--iterations", "3"),
+    profile_findbox=("--num-envs", "2048", "--warmup", "1", "--iterations", "1"),  # a GPU tracer keeps a few M kernels
     fetchslide=("--preset", "gpu", "--seeds", "2"),
     spots=("--preset", "gpu"),
     findbox_probe=("--size", "gpu"),
@@ -91,6 +101,8 @@ SMOKE = Sizes(
     findbox_eval=("--preset", "cpu", "--episodes", "10", "--evaluator-steps", "2", "--episode-length", "20"),
     peers_findbox=("--preset", "cpu", "--num-envs", "4", "--quick"),
     peers_spots=("--preset", "cpu", "--num-envs", "8", "--quick"),
+    profile_spots=("--preset", "cpu", "--num-envs", "8", "--warmup", "1", "--iterations", "2"),
+    profile_findbox=("--preset", "cpu", "--num-envs", "4", "--warmup", "0", "--iterations", "1"),
     fetchslide=("--preset", "cpu", "--seeds", "1", "--episodes", "10", "--evaluator-steps", "2",
                 "--train-iterations", "2", "--train-num-envs", "4"),
     spots=("--preset", "cpu", "--iterations", "2", "--num-envs", "8", "--eval-episodes", "6"),
@@ -163,6 +175,35 @@ def peers(out: Path, left: float, ctx: Context) -> None:
         deadline - time.time() - 10)
 
 
+# A profiled env's perfetto trace comes back only this small (the step's archive must stay a
+# file small enough to copy back); the summary JSON always does.
+PACKED_TRACE_BYTES = 6 * 2**20
+
+
+def profile(out: Path, left: float, ctx: Context) -> None:
+    sizes = ctx.sizes
+    log = out / "log.txt"
+    deadline = time.time() + left
+    for env_name, args, share in (("spots", sizes.profile_spots, 0.4 * left), ("findbox", sizes.profile_findbox, None)):
+        trace_dir = ctx.work / "profile" / env_name
+        run(python("-m", "benchmarks.profile_step", "--env", env_name, *args, "--no-cache", "--out", str(out),
+                   "--trace-dir", str(trace_dir)), log, share or deadline - time.time() - 10)
+        copy_small(trace_dir.rglob("perfetto_trace.json.gz"), out / f"trace_{env_name}", PACKED_TRACE_BYTES, log)
+
+
+def copy_small(files: Iterable[Path], dest: Path, max_bytes: int, log: Path) -> None:
+    """Each of ``files`` of at most ``max_bytes`` into ``dest``; a line in ``log`` for each larger one."""
+    for path in files:
+        size = path.stat().st_size
+        if size <= max_bytes:
+            dest.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(path, dest / path.name)
+        else:
+            with log.open("a") as out:
+                out.write(f"[session] {path} ({size / 2**20:.1f} MiB) stays on the machine: over "
+                          f"{max_bytes / 2**20:.0f} MiB\n")
+
+
 def fetchslide(out: Path, left: float, ctx: Context) -> None:
     sizes = ctx.sizes
     run(python("-m", "experiments.evaluate", "--env", "fetchslide", *sizes.fetchslide,
@@ -195,8 +236,8 @@ def env_throughput(out: Path, left: float, ctx: Context) -> None:
                    "--json", str(out / f"{env_name}_env.json")), log, share or deadline - time.time() - 10)
 
 
-STEPS = {"findbox_train": findbox_train, "findbox_eval": findbox_eval, "peers": peers, "fetchslide": fetchslide,
-         "spots": spots, "findbox_probe": findbox_probe, "env_throughput": env_throughput}
+STEPS = {"findbox_train": findbox_train, "findbox_eval": findbox_eval, "peers": peers, "profile": profile,
+         "fetchslide": fetchslide, "spots": spots, "findbox_probe": findbox_probe, "env_throughput": env_throughput}
 
 
 def main(argv: list[str] | None = None) -> int:

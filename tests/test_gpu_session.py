@@ -1,10 +1,12 @@
 """scripts/gpu_session.py: steps run in order while their expected time is left, each packed as
-it ends, exit codes recorded; --smoke runs the real spots step at its smallest size."""
+it ends, exit codes recorded; --smoke runs the real spots step at its smallest size; the
+profile step's commands and packing, and benchmarks/profile_step.py, which it runs."""
 import importlib.util
 import json
 import subprocess
 import sys
 import tarfile
+import types
 from pathlib import Path
 
 import pytest
@@ -64,3 +66,113 @@ def test_smoke_spots_step_trains_and_brings_back_the_run(tmp_path):
         names = tar.getnames()
     assert "spots/run/summary.json" in names and "spots/run/config.json" in names
     assert not any("checkpoints" in n for n in names)
+
+
+def test_every_step_has_a_gpu_and_a_smoke_budget(session):
+    assert set(session.GPU.expected_s) == set(session.STEPS) == set(session.SMOKE.expected_s)
+    assert all(session.GPU.expected_s[name] > 0 for name in session.STEPS)
+    assert list(session.STEPS).index("profile") == list(session.STEPS).index("peers") + 1
+
+
+def test_peers_and_profile_steps_run_their_benchmarks_and_bring_back_small_traces(session, tmp_path, monkeypatch):
+    """The profile step traces spots, then findbox, cold, under --work; a perfetto trace comes
+    back only within PACKED_TRACE_BYTES, the summaries always (commands faked: no JAX runs)."""
+    commands = []
+
+    def fake_run(command, log, timeout):
+        commands.append(command[1:])
+        args = command[3:]
+        if command[2] == "benchmarks.profile_step":
+            env, out, trace = (args[args.index(flag) + 1] for flag in ("--env", "--out", "--trace-dir"))
+            (Path(out) / f"profile_{env}.json").write_text("{}")
+            run_dir = Path(trace) / "plugins" / "profile" / "run"
+            run_dir.mkdir(parents=True)
+            (run_dir / "perfetto_trace.json.gz").write_bytes(b"x" * (10 if env == "spots" else 200))
+            (run_dir / "host.xplane.pb").write_bytes(b"x")
+        return session._run([sys.executable, "-c", "pass"], log, 30)
+
+    monkeypatch.setattr(session, "run", fake_run)
+    monkeypatch.setattr(session, "PACKED_TRACE_BYTES", 100)
+    out, work = tmp_path / "out", tmp_path / "work"
+    assert session.main([str(out), "--smoke", "--steps", "profile", "peers", "--work", str(work)]) == 0
+    modules = [(c[1], c[c.index("--env") + 1]) for c in commands]
+    assert modules == [("benchmarks.peers", "findbox"), ("benchmarks.peers", "spots"),
+                       ("benchmarks.profile_step", "spots"), ("benchmarks.profile_step", "findbox")]
+    profiles = [c for c in commands if c[1] == "benchmarks.profile_step"]
+    assert all("--no-cache" in c and Path(c[c.index("--trace-dir") + 1]).is_relative_to(work) for c in profiles)
+    assert profiles[0][profiles[0].index("--env") + 2:][:len(session.SMOKE.profile_spots)] == \
+        list(session.SMOKE.profile_spots)
+    with tarfile.open(out / "profile.tar.gz") as tar:
+        names = set(tar.getnames())
+        log = tar.extractfile("profile/log.txt").read().decode()
+    assert {"profile/profile_spots.json", "profile/profile_findbox.json",
+            "profile/trace_spots/perfetto_trace.json.gz"} <= names
+    assert not any("findbox/" in n or n.startswith("profile/trace_findbox") or n.endswith(".xplane.pb") for n in names)
+    assert "stays on the machine" in log and "findbox" in log.split("stays on the machine")[0].splitlines()[-1]
+
+
+# benchmarks/profile_step.py, which the profile step runs: what it counts as device time.
+
+def _event(line, start, duration, name="op"):
+    from benchmarks import profile_step
+    return profile_step.Event(line, name, float(start), float(duration))
+
+
+def test_own_times_subtract_only_the_events_nested_on_the_same_line():
+    from benchmarks import profile_step
+    events = [_event("a", 0, 100, "while"), _event("a", 10, 20), _event("a", 40, 20, "body"),
+              _event("a", 45, 5), _event("b", 10, 50), _event("a", 120, 7)]
+    assert profile_step.self_times(events) == [60.0, 20.0, 15.0, 5.0, 50.0, 7.0]
+
+
+def test_device_events_count_a_gpus_streams_or_else_xlas_host_ops():
+    from benchmarks import profile_step
+    ns = types.SimpleNamespace
+    ev = lambda name, stats=(): ns(name=name, start_ns=0.0, duration_ns=1.0, stats=list(stats))  # noqa: E731
+    host = ns(name="/host:CPU", lines=[ns(name="python", events=[ev("jit", [("hlo_op", "x")])]),
+                                       ns(name="tf_XLAEigen/1", events=[ev("fusion.1", [("hlo_op", "fusion.1")]),
+                                                                        ev("StartRegion")])])
+    gpu = ns(name="/device:GPU:0", lines=[ns(name="Stream #7(Compute)", events=[ev("loop_fusion")]),
+                                          ns(name="XLA Ops", events=[ev("fusion.3")])])
+    assert [(e.line, e.name) for e in profile_step.device_events([host])] == [("/host:CPU tf_XLAEigen/1", "fusion.1")]
+    assert [(e.line, e.name) for e in profile_step.device_events([host, gpu])] == \
+        [("/device:GPU:0 Stream #7(Compute)", "loop_fusion")]
+
+
+def test_device_time_ranks_ops_by_own_time_per_iteration():
+    from benchmarks import profile_step
+    ms = 1e6  # ns
+    events = [_event("s", 0, 15 * ms, "loop"), _event("s", 0, 10 * ms, "small"), _event("s", 20 * ms, 30 * ms, "big"),
+              _event("s", 60 * ms, 30 * ms, "big"), _event("t", 0, 40 * ms, "mid")]  # "small" runs inside "loop"
+    summary = profile_step.device_time(events, iterations=2, traced_s=0.2, top=2)
+    assert [op["name"] for op in summary["top_ops"]] == ["big", "mid"]
+    assert summary["top_ops"][0] == {"name": "big", "total_ms": 60.0, "count": 2, "share": round(60 / 115, 4)}
+    assert summary["busy_s_per_iteration"] == pytest.approx(0.0575) and summary["events_per_iteration"] == 2.5
+    assert summary["busy_fraction"] == pytest.approx(0.575)
+    assert summary["lines"]["s"] == {"events": 4, "busy_ms": 75.0}
+
+
+def test_profile_step_traces_spots_on_the_cpu_and_summarises_it(tmp_path):
+    from benchmarks import profile_step
+    assert profile_step.main(["--env", "spots", "--preset", "cpu", "--num-envs", "8", "--warmup", "0",
+                              "--iterations", "2", "--top", "5", "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "profile_spots_8.json").read_text())
+    assert len(summary["iteration_s"]) == 2 and summary["iteration_s_median"] > 0
+    assert summary["first_iteration"] > 0 and set(summary["compile"]) == {"lower_s", "compile_s"}
+    device = summary["device_time"]
+    assert len(device["top_ops"]) == 5 and device["events_per_iteration"] > 100
+    assert 0 < device["busy_s_per_iteration"] and all(line.startswith("/host:CPU") for line in device["lines"])
+    assert any(f["path"].endswith("perfetto_trace.json.gz") for f in summary["trace_files"])
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--num-envs", "7"], "--num-envs 7: num_envs must be even"),
+    (["--num-envs", "8", "--phase", "train_step_warmup", "--iterations", "1000000"], "run past the model-only warm-up"),
+    (["--iterations", "0"], "--iterations must be a positive integer"),
+])
+def test_profile_step_refuses_bad_input_in_one_line(tmp_path, capsys, argv, message):
+    from benchmarks import profile_step
+    with pytest.raises(SystemExit) as exit_:
+        profile_step.main(["--env", "spots", "--preset", "cpu", *argv, "--out", str(tmp_path)])
+    err = capsys.readouterr().err.strip()
+    assert exit_.value.code == 2 and message in err and "\n" not in err
