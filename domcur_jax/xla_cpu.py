@@ -1,4 +1,6 @@
-"""XLA:CPU compiler flags for MuJoCo-MJX physics, set before JAX starts its backend.
+"""XLA:CPU compiler flags for MuJoCo-MJX physics, set before JAX starts its backend; and
+``add_flags``, the one place that edits ``XLA_FLAGS`` (``domcur_jax.xla_flags`` adds XLA:GPU's
+deterministic operations through it).
 
 With XLA:CPU's fusion emitters on (the default), an MJX step inside a loop (every rollout
 is a ``lax.scan`` of steps) can run some 100x slower than with them off, depending on the
@@ -14,10 +16,36 @@ import importlib.metadata
 import os
 import pkgutil
 import warnings
+from typing import Sequence
 
 from jax._src import xla_bridge
 
 MJX_FLAGS = ("--xla_cpu_use_fusion_emitters=false",)
+
+
+class FlagsTooLate(RuntimeError):
+    """JAX's backend already started: XLA read ``XLA_FLAGS`` then, so flags added now cannot apply."""
+
+
+def flag_values(xla_flags: str) -> dict[str, str]:
+    """name -> value of each flag an ``XLA_FLAGS`` string names (``--name=value``; a bare
+    ``--name`` has the value "")."""
+    return dict((f.split("=", 1) + [""])[:2] for f in xla_flags.split())
+
+
+def add_flags(flags: Sequence[str]) -> list[str]:
+    """Append to ``XLA_FLAGS`` those of ``flags`` that it does not name yet (a flag the user
+    set keeps the user's value, and none is named twice); returns the flags added.
+    Raises ``FlagsTooLate`` (adding nothing) if some are missing and JAX's backend already started."""
+    present = os.environ.get("XLA_FLAGS", "")
+    named = flag_values(present)
+    missing = [f for f in flags if f.split("=", 1)[0] not in named]
+    if not missing:
+        return []
+    if xla_bridge.backends_are_initialized():
+        raise FlagsTooLate(f"JAX's backend already started, so {' '.join(missing)} cannot apply")
+    os.environ["XLA_FLAGS"] = " ".join(present.split() + missing)
+    return missing
 
 
 def accelerator_plugins() -> list[str]:
@@ -41,13 +69,9 @@ def use_mjx_flags() -> bool:
     Returns False, with a warning, if JAX's backend already started: then they cannot apply."""
     if accelerator_plugins():
         return True
-    present = os.environ.get("XLA_FLAGS", "").split()
-    missing = [f for f in MJX_FLAGS if f.split("=")[0] not in {p.split("=")[0] for p in present}]
-    if not missing:
-        return True
-    if xla_bridge.backends_are_initialized():
-        warnings.warn(f"JAX's backend already started, so {' '.join(missing)} cannot apply: MJX physics "
-                      "may run far slower on the CPU", stacklevel=2)
+    try:
+        add_flags(MJX_FLAGS)
+    except FlagsTooLate as error:
+        warnings.warn(f"{error}: MJX physics may run far slower on the CPU", stacklevel=2)
         return False
-    os.environ["XLA_FLAGS"] = " ".join(present + missing)
     return True

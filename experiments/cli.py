@@ -136,12 +136,9 @@ class StopRequest:
         return outcome.get("value")
 
 
-def named_env(args: argparse.Namespace) -> str | None:
-    """The environment a command's arguments name: ``--env``, or the env of the run directory
-    it continues (``--resume``) or replays (``run_dir``); None when that cannot be read (the
-    planner then reports the bad input)."""
-    if getattr(args, "env", None):
-        return args.env
+def _recorded(args: argparse.Namespace) -> dict | None:
+    """The config.json of the run a command continues (``--resume``) or replays (``run_dir``):
+    the directory's own or its first seed's; None when there is none or it cannot be read."""
     for attr in ("resume", "run_dir"):
         path = getattr(args, attr, None)
         if not path:
@@ -149,17 +146,54 @@ def named_env(args: argparse.Namespace) -> str | None:
         configs = [Path(path) / "config.json", *sorted(Path(path).glob("seed*/config.json"))]
         for config in configs:
             try:
-                return json.loads(config.read_text())["env"]
-            except (OSError, ValueError, KeyError, TypeError):
+                record = json.loads(config.read_text())
+            except (OSError, ValueError):
                 continue
+            if isinstance(record, dict):
+                return record
     return None
 
 
-def prepare_backend(env_name: str | None) -> None:
-    """Before JAX starts: the XLA:CPU flags MJX physics needs (``domcur_jax.xla_cpu``)."""
-    import envs
-    from domcur_jax import xla_cpu
+def named_env(args: argparse.Namespace) -> str | None:
+    """The environment a command's arguments name: ``--env``, or the env of the run directory
+    it continues (``--resume``) or replays (``run_dir``); None when that cannot be read (the
+    planner then reports the bad input)."""
+    if getattr(args, "env", None):
+        return args.env
+    env = (_recorded(args) or {}).get("env")
+    return env if isinstance(env, str) else None
 
+
+# --help of --deterministic (experiments.run, experiments.evaluate; each adds what it records)
+DETERMINISTIC_HELP = ("XLA's deterministic GPU operations (domcur_jax.xla_flags): the same command and seed on the "
+                      "same card give the same results, at a cost in speed (docs/usage.md, 'Reproducible GPU runs'); "
+                      "no effect on a CPU, whose runs repeat exactly anyway")
+
+
+def asks_deterministic(args: argparse.Namespace) -> bool:
+    """Whether a command runs with XLA's deterministic operations: ``--deterministic``, or the
+    run it continues or replays recorded ``deterministic: true``. A resume that would turn it
+    on is refused (a resumed run is the same run)."""
+    given = bool(getattr(args, "deterministic", False))
+    recorded = (_recorded(args) or {}).get("deterministic")
+    if given and recorded is False and getattr(args, "resume", None):
+        raise UsageError(f"--resume {args.resume}: --deterministic conflicts with the run's deterministic false "
+                         "(config.json); only --iterations may change")
+    return given or recorded is True
+
+
+def prepare_backend(env_name: str | None, deterministic: bool = False) -> None:
+    """Before JAX starts: XLA's deterministic operations if asked (``domcur_jax.xla_flags``;
+    a UsageError if XLA_FLAGS turns them off) and the XLA:CPU flags MJX physics needs
+    (``domcur_jax.xla_cpu``)."""
+    import envs
+    from domcur_jax import xla_cpu, xla_flags
+
+    if deterministic:
+        try:
+            xla_flags.use_deterministic_flags()
+        except ValueError as error:
+            raise UsageError(str(error)) from None
     try:
         mjx = env_name is not None and envs.env_class(env_name).uses_mjx
     except (ValueError, ImportError, RuntimeError):  # an unknown env, or mujoco refusing MUJOCO_GL: the tool says so
@@ -181,8 +215,8 @@ def run_main(
     ``interruptible``: ``execute(plan, stop=StopRequest)`` runs under ``StopRequest.run``;
     when it raises ``Stopped`` its message goes to stderr and the exit code is 130."""
     args = parser.parse_args(argv)
-    prepare_backend(named_env(args))
     try:
+        prepare_backend(named_env(args), asks_deterministic(args))
         plan = plan_from_args(args)
     except UsageError as error:
         print(f"error: {one_line(error)}", file=sys.stderr)

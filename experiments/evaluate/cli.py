@@ -61,7 +61,7 @@ from __future__ import annotations
 
 import argparse
 
-from experiments.cli import ArgumentParser, positive_int, run_main
+from experiments.cli import DETERMINISTIC_HELP, ArgumentParser, positive_int, run_main
 from experiments.evaluate.evaluation import execute
 from experiments.evaluate.plan import plan_from_args
 
@@ -91,6 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episode-length", type=positive_int, help="steps per collected episode (default: the preset's)")
     p.add_argument("--train-iterations", type=positive_int, help="iterations of policies trained here (default: the preset's)")
     p.add_argument("--train-num-envs", type=positive_int, help="parallel episodes of policies trained here (default: the preset's)")
+    p.add_argument("--deterministic", action="store_true",
+                   help=f"{DETERMINISTIC_HELP}; the config.json of a policy trained here records it")
     return p
 
 

@@ -3,6 +3,7 @@
     python -m experiments.run --env spots [--method domain_curiosity] [--preset auto]
                               [--seed 0 | --seeds 0 1 2 3] [--out DIR] [--resume DIR]
     python -m experiments.run --env scene --scene FILE.toml ...   (your own MJCF: docs/scene.md)
+    python -m experiments.run ... --deterministic   (XLA's deterministic GPU operations: docs/usage.md)
 
 Writes into the run directory: config.json, metrics.jsonl (one line per iteration),
 TensorBoard events (tb/), orbax checkpoints of the whole TrainState (checkpoints/), a
@@ -26,7 +27,7 @@ import sys
 
 from domcur_jax import distributed
 from experiments import collectors
-from experiments.cli import (USAGE_ERROR, ArgumentParser, UsageError, non_negative_int,
+from experiments.cli import (DETERMINISTIC_HELP, USAGE_ERROR, ArgumentParser, UsageError, non_negative_int,
                              positive_int, run_main)
 from experiments.train.loop import execute
 from experiments.train.plan import DEFAULTS, plan_from_args
@@ -76,6 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="iterations between full checkpoints (default 100); 0 = none, only the final lean "
                         "policy export (policy/): small enough to copy, enough for experiments.evaluate, "
                         "but the run cannot be resumed")
+    p.add_argument("--deterministic", action="store_true",
+                   help=f"{DETERMINISTIC_HELP}; config.json records it, and --resume keeps the recorded setting")
     return p
 
 

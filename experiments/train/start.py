@@ -32,8 +32,11 @@ class WarmStart:
 
 
 def config_record(plan: RunPlan) -> dict:
-    """What config.json records of a new run: its settings, backend and devices."""
+    """What config.json records of a new run: its settings, backend, devices and whether XLA's
+    deterministic operations are on (``domcur_jax.xla_flags``: --deterministic or the user's XLA_FLAGS)."""
     import jax
+
+    from domcur_jax import xla_flags
 
     record = {
         "env": plan.env_name, "preset": plan.preset_name, "method": plan.method,
@@ -43,6 +46,7 @@ def config_record(plan: RunPlan) -> dict:
         "env_overrides": plan.env_overrides,
         "train": dataclasses.asdict(plan.train_config),
         "backend": jax.default_backend(), "jax_version": jax.__version__,
+        "deterministic": xla_flags.deterministic(),  # XLA's deterministic GPU operations on (--deterministic)
         "devices": plan.devices,  # of the first segment; a resume may use another count
     }
     if plan.seed_group is not None:
