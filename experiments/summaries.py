@@ -40,6 +40,9 @@ def first_true_step(flags: np.ndarray) -> np.ndarray:
     return np.where(flags.any(axis=0), flags.argmax(axis=0) + 1, 0)
 
 
+EDGE_BINS = ("0", "1", "2", "3+")  # findbox: episodes by how many side faces of the box they touched
+
+
 def findbox_summary(env: Any, rollout: Any) -> dict[str, Any]:
     """Box contact statistics.
 
@@ -47,11 +50,28 @@ def findbox_summary(env: Any, rollout: Any) -> dict[str, Any]:
     some step; ``mean_steps_to_first_contact`` and ``median_steps_to_first_contact``: mean
     and median over those episodes of the 1-based step of the first such contact (null if
     none touched); ``table_contact_step_fraction``: fraction of steps with robot–table contact.
+
+    What the contacts pin down (``domcur_jax.evaluation.box_fit``: the faces of the contact
+    points at each contact step's end state): ``edges_touched_mean``, the mean number of the
+    box's side faces (+x, -x, +y, -y; each pins one coordinate of xi) an episode touched,
+    ``edges_touched_fractions``, the fraction of episodes that touched 0, 1, 2 or 3+ of them,
+    and ``box_top_touched_fraction`` (the top is not an edge: it pins xi to the box's square);
+    ``mean_box_contact_steps`` / ``median_box_contact_steps`` per episode.
     """
+    from domcur_jax.evaluation import box_fit
+    from envs.panda_findbox import NUM_JOINTS
+
     box_force = np.asarray(rollout.info["box_contact_force"])  # (T, B)
     first = first_true_step(box_force > 0)
     touched = first > 0
     table_force = np.asarray(rollout.info["contact_cost"]) - box_force
+    contact = (box_force > 0).T  # (B, T)
+    qpos = np.swapaxes(np.asarray(rollout.obs)[1:, :, :NUM_JOINTS], 0, 1)  # each step's end state
+    xi = np.asarray(rollout.xi)
+    points, valid = box_fit.box_contact_points(env, qpos, xi, contact)
+    faces = box_fit.episode_faces(box_fit.touched_faces(points, xi[:, None, None], env.box_half_size, valid))
+    edges = faces[:, : box_fit.SIDE_FACES].sum(axis=1)
+    steps = contact.sum(axis=1)
     return {
         "box_touched_fraction": float(touched.mean()),
         "mean_steps_to_first_contact": float(first[touched].mean()) if touched.any() else None,
@@ -60,6 +80,12 @@ def findbox_summary(env: Any, rollout: Any) -> dict[str, Any]:
         "table_contact_step_fraction": float((table_force > 1e-6).mean()),
         "episodes": int(box_force.shape[1]),
         "steps_per_episode": int(box_force.shape[0]),
+        "edges_touched_mean": float(edges.mean()),
+        "edges_touched_fractions": {label: float(np.mean(np.minimum(edges, len(EDGE_BINS) - 1) == k))
+                                    for k, label in enumerate(EDGE_BINS)},
+        "box_top_touched_fraction": float(faces[:, box_fit.SIDE_FACES].mean()),
+        "mean_box_contact_steps": float(steps.mean()),
+        "median_box_contact_steps": float(np.median(steps)),
     }
 
 
