@@ -53,6 +53,7 @@ def fake_run(path, **changes):
         (["--env", "spots", "--seeds", "0"], "--seeds must be a positive integer, got 0"),
         (["--env", "spots", "--episodes", "2"], "--episodes must be >= 4"),
         (["--env", "spots", "--evaluator-steps", "-1"], "--evaluator-steps must be a positive integer"),
+        (["--env", "spots", "--prediction-after", "0"], "--prediction-after must be a positive integer, got 0"),
         (["--env", "spots", "--episodes", "x"], "invalid int value"),
         (["--env", "spots", "--collectors", "greedy"], "unknown collector(s) greedy for spots; allowed: random_1"),
         (["--env", "spots", "--collectors", "random_10"], "--collectors must include 'uniform'"),
@@ -116,6 +117,35 @@ def test_the_spots_context_model_gets_the_presets_sizes_and_other_envs_keep_the_
         assert context.steps == default_settings("spots", preset).next_state_steps
     _, findbox = model_configs(default_settings("findbox", "cpu"), seed=0)
     assert (findbox.lstm_size, findbox.post_hidden) == (NextStateConfig.lstm_size, NextStateConfig.post_hidden)
+
+
+def test_table2_n_is_a_setting_with_the_papers_50():
+    from experiments.configs import presets
+    from experiments.evaluate import plan
+    from experiments.evaluate.settings import default_settings, make_protocol
+
+    for env_name in ("spots", "fetchslide", "findbox"):
+        for preset in ("cpu", "gpu"):
+            settings = default_settings(env_name, preset)
+            assert settings.prediction_after == 50
+            assert make_protocol(env_name, ["random"], "random", settings).pred_after == 50
+    settings = default_settings("findbox", "cpu")
+    args = evaluate.build_parser().parse_args(["--env", "findbox", "--prediction-after", "120"])
+    assert plan._settings(args, "findbox", presets.get("findbox", "cpu")).prediction_after == 120
+    assert make_protocol("findbox", ["random"], "random", dataclasses.replace(settings, prediction_after=120)).pred_after == 120
+    short = dataclasses.replace(settings, sequence_steps=30)
+    assert make_protocol("findbox", ["random"], "random", short).pred_after == 30  # at most T
+
+
+def test_a_bad_table2_n_is_one_line_exit_2(capsys, tmp_path, monkeypatch):
+    from experiments.evaluate import plan, settings
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(plan, "default_settings",
+                        lambda *a: dataclasses.replace(settings.default_settings(*a), prediction_after=-1))
+    code, err = call(["--env", "spots"], capsys)
+    assert code == 2 and err == "error: prediction_after (Table II's n) must be an integer >= 0, got -1"
+    assert os.listdir(tmp_path) == []
 
 
 def test_train_config_round_trips_through_config_json():
@@ -256,3 +286,39 @@ def test_runs_are_reused_instead_of_trained(evaluated, tmp_path, capsys):
     # a non-empty --out is refused, pointing at the runs to reuse
     code, err = call(["--env", "spots", "--out", str(evaluated)], capsys)
     assert code == 2 and f"--runs {evaluated / 'runs'}/*" in err
+
+
+@pytest.mark.mjx
+def test_end_to_end_findbox_table2_predicts_box_reach_in_each_episodes_domain(tmp_path):
+    """findbox's Table II on the shared protocol: the context of each collector's episode, the
+    targets from box-reach episodes in its domain (checked against the reach collector)."""
+    import envs
+    from domcur_jax.evaluation import arm_collectors as arm
+    from experiments.evaluate.seed import reference_in_domains
+
+    out = tmp_path / "findbox"
+    argv = ["--env", "findbox", "--collectors", "random", "box_reach", "--episodes", "4", "--episode-length", "6",
+            "--evaluator-steps", "2", "--seeds", "1", "--out", str(out)]
+    assert evaluate.main(argv) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["reference"] == "box_reach" and results["next_state_error_after_samples"] == 6
+    for name in ("random", "box_reach"):
+        rec = results["per_collector"][name]
+        assert rec["next_state_curve_lengths"] == [[0, 1, 2, 5, 6]]
+        assert rec["next_state_error_after"][0] == rec["next_state_error_vs_t"][0][-1] > 0
+        assert len(rec["next_state_error_by_dim"][0]) == 14
+        assert rec["next_state_floor_after"] == []  # the Bayes floor is spots'
+    md = (out / "table2_next_state.md").read_text()
+    assert "predicts transitions of Reach into box (reference, knows xi) drawn in that episode's domain" in md
+    assert not (out / "table2_bayes_floor.md").exists()
+    # the reference: box reach at the asked-for xi (deterministic: the reach collector's transitions)
+    env = envs.make("findbox", episode_length=6)
+    xi = np.array([[0.55, -0.3], [0.65, 0.25], [0.6, 0.0], [0.5, 0.35]], np.float32)
+    targets = reference_in_domains("box_reach", env, collectors.Sources({}, 1.0), 4)(xi, jax.random.PRNGKey(0), 3)
+    episodes = arm.collect_reach(env, arm.box_reach_targets(env, xi), xi, jax.random.PRNGKey(1))
+    obs = np.asarray(episodes.obs)
+    for i in range(4):
+        for s, s_next in zip(targets.obs[i], targets.next_obs[i]):
+            t = int(np.argmin(np.abs(obs[i, :-1] - s).sum(axis=-1)))
+            np.testing.assert_allclose(obs[i, t], s, atol=1e-6)
+            np.testing.assert_allclose(obs[i, t + 1], s_next, atol=1e-6)

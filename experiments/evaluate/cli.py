@@ -4,7 +4,8 @@
                                    [--runs DIR ...] [--seeds K]
                                    [--out DIR] [--preset auto|cpu|gpu|paper] [--episodes N]
                                    [--collectors NAME ...] [--evaluator-steps K]
-                                   [--episode-length T] [--train-iterations N] [--train-num-envs N]
+                                   [--episode-length T] [--prediction-after N]
+                                   [--train-iterations N] [--train-num-envs N]
 
 1. **Policies.** The learned collectors (domain curiosity, curiosity; FetchSlide also the
    ``task`` policy, PPO on the task reward) come from ``experiments.run`` directories given
@@ -18,21 +19,20 @@
    - the xi identifier (3 FC -> LSTM(8) -> 3 FC) is trained on its train split and scored on
      its held-out split: Table I = mean ||xi_hat - xi|| after 50 samples (spots, fetchslide) or
      200 (findbox), and the error-vs-t curve;
-   - Table II, spots (the paper's definition; ``domcur_jax.evaluation.spots_table2``): an
-     LSTM model adapts on the first n transitions of the collector's episode and predicts
-     Uniform transitions drawn in that episode's domain; it is trained so on the train split
-     (32 Uniform targets per episode) and scored on the held-out episodes (64 each): Table II =
-     squared error of s' in the env's units, summed over x, y and alpha, after n = 50, with its
-     curve over n, per state dimension and per region (``next_state_error_by_region.png``).
-     Beside it, Table II's floor: the same quantity for the Bayes-optimal predictor
-     (``bayes_next_state``) on the same context and targets, the least error any model could
-     reach, so a collector's value and the model's shortfall can be told apart;
-   - Table II, other envs: the LSTM next-state model is trained on its train split and tested
-     on the *reference* collector's held-out split (fetchslide: the task policy; findbox: reach
-     into the box; a scene: random), whose own transitions are its context: mean squared error
-     of Delta s after 50 observed samples, in the units of the reference data's Delta s
-     statistics (one scale for every collector). FetchSlide scores the puck's position and
-     velocity only (the paper: friction moves nothing else); the other envs every dimension;
+   - Table II, every env (the paper's definition; ``domcur_jax.evaluation.table2``): an LSTM
+     model adapts on the first n transitions of the collector's episode and predicts
+     transitions of the reference collector drawn in that episode's domain (spots: Uniform;
+     fetchslide: the task policy; findbox: reach into the box; a scene: random; the episodic
+     references run one episode in each episode's xi and give K of its transitions); it is
+     trained so on the train split (32 targets per episode) and scored on the held-out
+     episodes (64 each, at most T): Table II = squared error of s' in the env's units after n = 50
+     (``--prediction-after``), summed over x, y and alpha (spots), the puck's position and
+     velocity (fetchslide: friction moves nothing else) or every dimension, with its curve over
+     n and per state dimension. spots adds the error per region
+     (``next_state_error_by_region.png``) and Table II's floor: the same quantity for the
+     Bayes-optimal predictor (``bayes_next_state``) on the same context and targets, the least
+     error any model could reach, so a collector's value and the model's shortfall can be told
+     apart;
    - both sequence models keep the parameters of the check with the lowest loss on 20 % of
      their train split's episodes, held back from training, and stop once ``patience`` checks
      in a row improved it by less than ``min_rel_improvement`` (``early_stopping``; the
@@ -52,7 +52,7 @@
 
 The sizes of each preset are ``settings``'; ``--episodes``, ``--evaluator-steps`` (both
 models' updates) and ``--episode-length`` override them (shorter episodes: Table I reports
-after min(50 or 200, T) samples and Table II after min(50, T - 1), and says so). Bad input
+after min(50 or 200, T) samples and Table II after min(n, T), and says so). Bad input
 (unknown env / preset / collector, a bad number, a --runs directory that is not a run, is of
 another env or method, or whose checkpoint does not restore, an --out that is not empty) gets
 one ``error:`` line and exit code 2 before anything is written.
@@ -89,6 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="collectors to evaluate (default: all of the env's; the reference one is required)")
     p.add_argument("--evaluator-steps", type=positive_int, help="training updates of each identifier / next-state model")
     p.add_argument("--episode-length", type=positive_int, help="steps per collected episode (default: the preset's)")
+    p.add_argument("--prediction-after", type=positive_int, metavar="N",
+                   help="Table II: collector transitions observed before the next-state error (default 50, the paper's)")
     p.add_argument("--train-iterations", type=positive_int, help="iterations of policies trained here (default: the preset's)")
     p.add_argument("--train-num-envs", type=positive_int, help="parallel episodes of policies trained here (default: the preset's)")
     p.add_argument("--deterministic", action="store_true",

@@ -11,8 +11,8 @@ from experiments import collectors as registry
 from experiments.evaluate import tables
 from experiments.evaluate.plan import EvalPlan
 from experiments.evaluate.policies import train_policies
-from experiments.evaluate.seed import METRICS, PHASES, evaluate_seed, tasks_per_seed
-from experiments.evaluate.settings import CONTEXT_TABLE2_ENVS, PAPER_ENV_NAMES, TRAIN_FRACTION, Protocol, make_protocol
+from experiments.evaluate.seed import METRICS, PHASES, evaluate_seed, reference_in_domains, tasks_per_seed
+from experiments.evaluate.settings import PAPER_ENV_NAMES, TRAIN_FRACTION, Protocol, make_protocol
 
 
 def execute(plan: EvalPlan) -> dict:
@@ -41,10 +41,12 @@ def execute(plan: EvalPlan) -> dict:
     sources = registry.Sources(policies={m: p.run for m, p in plan.policies.items()},
                                random_action_std=plan.random_action_std)
     collect = {n: registry.REGISTRY[plan.env_name][n].build(sources) for n in plan.collectors}
+    reference = reference_in_domains(protocol.reference, env, sources, s.episodes)
     per: dict[str, dict[str, list]] = {n: {m: [] for m in METRICS} for n in plan.collectors}
     with tqdm(total=s.seeds * tasks_per_seed(protocol), desc="evaluate", dynamic_ncols=True) as bar:
         for seed in range(s.seeds):
-            result = evaluate_seed(seed, protocol, env, collect, labels, bar, figures=plan.out if seed == 0 else None)
+            result = evaluate_seed(seed, protocol, env, collect, labels, bar, reference,
+                                   figures=plan.out if seed == 0 else None)
             for name, record in result.per_collector.items():
                 for metric, value in record.items():
                     per[name][metric].append(value)
@@ -83,13 +85,10 @@ def write_outputs(plan: EvalPlan, protocol: Protocol, labels: dict[str, str], pe
         kept={n: per[n]["identifier_best_step"] for n in names}, kept_of=s.identifier_steps)
     rows2 = [(n, labels[n] + (" (reference)" if n == reference and "reference" not in labels[n] else ""),
               per[n]["next_state_error_after"]) for n in names]
-    dims_note = "puck position and velocity" if protocol.dims else "all state dimensions"
-    context_table2 = plan.env_name in CONTEXT_TABLE2_ENVS
-    table2_note = (f"the model adapts on {pred_after} transitions of each held-out episode of the collector and "
-                   f"predicts Uniform transitions in that episode's domain; squared error of s' in the env's units, "
-                   f"summed over x, y and alpha" if context_table2 else
-                   f"tested on the {labels[reference]} held-out data; squared error of Delta s in units of the "
-                   f"reference data's Delta s std, mean over {dims_note}")
+    spots = plan.env_name == "spots"
+    table2_note = (f"the model adapts on the first {pred_after} transitions of each held-out episode of the "
+                   f"collector and predicts transitions of {labels[reference]} drawn in that episode's domain; "
+                   f"squared error of s' in the env's units, summed over {protocol.dims_label}")
     table2 = tables.write_table(
         plan.out / "table2_next_state",
         f"Table II: next-state prediction error after observing {pred_after} samples",
@@ -97,7 +96,7 @@ def write_outputs(plan: EvalPlan, protocol: Protocol, labels: dict[str, str], pe
         note=table2_note,
         kept={n: per[n]["next_state_best_step"] for n in names}, kept_of=s.next_state_steps)
     markdown = [table1, table2]
-    floor_rows = [(n, labels[n], per[n]["next_state_floor_after"]) for n in names] if context_table2 else []
+    floor_rows = [(n, labels[n], per[n]["next_state_floor_after"]) for n in names] if spots else []
     if floor_rows:
         markdown.append(tables.write_table(
             plan.out / "table2_bayes_floor",
@@ -108,17 +107,17 @@ def write_outputs(plan: EvalPlan, protocol: Protocol, labels: dict[str, str], pe
     plots.error_curves(curves_xi, plan.out / "xi_error_vs_t.png", "transitions seen", "mean ||xi_hat - xi||",
                        title=f"{env_title}: xi identification (held-out, mean ± std over seeds)",
                        baseline=float(np.mean(guess)), baseline_label="guess the mean xi", mark=xi_after)
-    curves_ns = {labels[n]: (per[n]["next_state_curve_lengths"][0] if context_table2 else np.arange(s.sequence_steps),
-                             *_curve_stats(per[n]["next_state_error_vs_t"])) for n in names}
-    plots.error_curves(curves_ns, plan.out / "next_state_error_vs_t.png", "transitions observed",
-                       "next-state error (env units)" if context_table2 else "next-state error (reference units)",
-                       logy=True, mark=pred_after, title=f"{env_title}: next-state error on the {labels[reference]} data")
+    curves_ns = {labels[n]: (per[n]["next_state_curve_lengths"][0], *_curve_stats(per[n]["next_state_error_vs_t"]))
+                 for n in names}
+    plots.error_curves(curves_ns, plan.out / "next_state_error_vs_t.png", "collector transitions observed",
+                       "next-state error (env units)", logy=True, mark=pred_after,
+                       title=f"{env_title}: next-state error on {labels[reference]} transitions")
     plots.validation_curves(
         {"xi identifier": {labels[n]: [(v["steps"], v["losses"]) for v in per[n]["identifier_validation"]] for n in names},
          "next-state model": {labels[n]: [(v["steps"], v["losses"]) for v in per[n]["next_state_validation"]]
                               for n in names}},
         plan.out / "validation_curves.png", title=f"{env_title}: validation loss per collector (one line per seed)")
-    if context_table2:
+    if spots:
         plots.region_errors({labels[n]: {r: float(np.mean([seed[r]["contribution"] for seed in
                                                               per[n]["next_state_error_by_region"]]))
                                          for r in per[n]["next_state_error_by_region"][0]} for n in names},

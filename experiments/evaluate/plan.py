@@ -12,8 +12,8 @@ from typing import TYPE_CHECKING
 from experiments import collectors as registry
 from experiments.cli import UsageError, new_output_dir
 from experiments.evaluate.policies import LearnedCollector, planned, training_plan
-from experiments.evaluate.settings import (PREDICTION_AFTER, TRAIN_FRACTION, XI_ERROR_AFTER, EvalSettings,
-                                           default_settings, scene_settings)
+from experiments.evaluate.settings import (TRAIN_FRACTION, XI_ERROR_AFTER, EvalSettings, default_settings,
+                                           scene_settings)
 from experiments.run_dir import load_policy, read_run
 
 if TYPE_CHECKING:
@@ -53,9 +53,13 @@ def _settings(args: argparse.Namespace, env_name: str, preset: Preset) -> EvalSe
         episode_length=args.episode_length or base.episode_length,
         identifier_steps=args.evaluator_steps or base.identifier_steps,
         next_state_steps=args.evaluator_steps or base.next_state_steps,
+        prediction_after=args.prediction_after or base.prediction_after,
     )
     if settings.episodes < 4:
         raise UsageError(f"--episodes must be >= 4 (an 80/20 split per collector), got {settings.episodes}")
+    after = settings.prediction_after
+    if not isinstance(after, int) or isinstance(after, bool) or after < 0:
+        raise UsageError(f"prediction_after (Table II's n) must be an integer >= 0, got {after!r}")
     return dataclasses.replace(settings, sequence_steps=min(settings.sequence_steps, settings.episode_length),
                                batch_size=min(settings.batch_size, max(1, round(TRAIN_FRACTION * settings.episodes))))
 
@@ -68,20 +72,19 @@ def _collectors(chosen: list[str] | None, env_name: str) -> list[str]:
     if unknown:
         raise UsageError(f"unknown collector(s) {', '.join(unknown)} for {env_name}; allowed: {', '.join(names)}")
     if registry.REFERENCE[env_name] not in chosen:
-        raise UsageError(f"--collectors must include {registry.REFERENCE[env_name]!r}: Table II tests every next-state "
-                         f"model on its data")
+        raise UsageError(f"--collectors must include {registry.REFERENCE[env_name]!r}: Table II predicts its "
+                         f"transitions")
     return [n for n in names if n in chosen]
 
 
-def _short_episode_notes(env_name: str, sequence_steps: int) -> list[str]:
-    notes = []
+def _short_episode_notes(env_name: str, settings: EvalSettings) -> list[str]:
+    notes, steps = [], settings.sequence_steps
     after = XI_ERROR_AFTER[env_name]
-    if sequence_steps < after:
-        notes.append(f"episodes of {sequence_steps} steps: Table I reports the xi error after "
-                     f"{sequence_steps} samples instead of {after}")
-    if sequence_steps <= PREDICTION_AFTER:
-        notes.append(f"episodes of {sequence_steps} steps: Table II reports the next-state error after "
-                     f"{sequence_steps - 1} observed samples instead of {PREDICTION_AFTER}")
+    if steps < after:
+        notes.append(f"episodes of {steps} steps: Table I reports the xi error after {steps} samples instead of {after}")
+    if steps < settings.prediction_after:
+        notes.append(f"episodes of {steps} steps: Table II reports the next-state error after {steps} observed "
+                     f"samples instead of {settings.prediction_after}")
     return notes
 
 
@@ -146,7 +149,7 @@ def plan_from_args(args: argparse.Namespace) -> EvalPlan:
         raise UsageError(str(error)) from None
     settings = _settings(args, env_name, preset)
     collectors = _collectors(args.collectors, env_name)
-    notes = _short_episode_notes(env_name, settings.sequence_steps)
+    notes = _short_episode_notes(env_name, settings)
     env_overrides = dict(preset.env_overrides)
     try:
         envs.make(env_name, **env_overrides, episode_length=settings.episode_length)

@@ -1,6 +1,7 @@
 """One seed of the evaluation: fresh data from every collector, then, per collector and from
-scratch, the xi identifier (Table I), the next-state model (Table II) and, on spots, the exact
-Bayes posterior.
+scratch, the xi identifier (Table I), the context next-state model (Table II: adapt on the
+collector's episode, predict the reference collector's transitions drawn in that episode's
+domain; ``domcur_jax.evaluation.table2``) and, on spots, the exact Bayes posterior.
 """
 from __future__ import annotations
 
@@ -10,13 +11,13 @@ import time
 from pathlib import Path
 from typing import Any, Mapping
 
-from experiments.collectors import Collect
-from experiments.evaluate.settings import CONTEXT_TABLE2_ENVS, TRAIN_FRACTION, Protocol
+from experiments.collectors import POLICY_METHODS, Collect, Sources
+from experiments.evaluate.settings import TRAIN_FRACTION, Protocol
 
 # Per collector, one value per seed, in results.json's order.
 METRICS = ("xi_error_after", "mean_guess_error", "xi_error_vs_t", "next_state_error_after",
            "next_state_error_vs_t", "bayes_loglik", "bayes_loglik_episode_std", "final_identifier_loss",
-           "final_next_state_loss", "identifier_best_step", "next_state_best_step", "identifier_updates_run",
+           "identifier_best_step", "next_state_best_step", "identifier_updates_run",
            "next_state_updates_run", "identifier_validation", "next_state_validation", "next_state_curve_lengths",
            "next_state_error_by_dim", "next_state_error_by_region", "next_state_floor_after",
            "next_state_floor_vs_t", "next_state_floor_by_region")
@@ -128,29 +129,58 @@ def context_config(config):
     return cp.ContextPredictionConfig(**{f.name: getattr(config, f.name) for f in dataclasses.fields(config)})
 
 
-def spots_table2_record(env: Any, train, held, config, seed: int, after: int) -> dict[str, Any]:
-    """Table II's metrics of one collector on spots (``domcur_jax.evaluation.spots_table2``)."""
-    from domcur_jax.evaluation import spots_table2
+def reference_in_domains(reference: str, env: Any, sources: Sources, episodes: int):
+    """Table II's ``table2.Reference`` for the reference collector ``reference``: its transitions
+    drawn in given domains (spots' Uniform; findbox's reach into the box; a trained policy;
+    random). Episodic references run in chunks of the size a collector of ``episodes``
+    episodes uses, so each reuses one compiled rollout for every split, collector and seed."""
+    from domcur_jax import batching
+    from domcur_jax.evaluation import spots_table2, table2
+    from domcur_jax.evaluation.collectors import default_batch_size
 
-    r = spots_table2.evaluate_collector(env, train, held, context_config(config), seed,
-                                        spots_table2.Table2Settings(after=after))
-    return {"next_state_error_after": r["error_after"], "next_state_error_vs_t": r["error_vs_n"],
-            "next_state_curve_lengths": r["curve_lengths"], "next_state_error_by_dim": r["error_by_dim"],
-            "next_state_error_by_region": r["error_by_region"], "next_state_best_step": r["best_step"],
-            "next_state_updates_run": r["updates_run"],
-            "next_state_validation": {"steps": r["validation_steps"], "losses": r["validation_losses"]},
-            "next_state_floor_after": r["floor_after"], "next_state_floor_vs_t": r["floor_vs_n"],
-            "next_state_floor_by_region": r["floor_by_region"]}
+    if reference == "uniform":
+        return spots_table2.uniform_reference(env)
+    if reference in POLICY_METHODS:
+        run = sources.policies[reference]
+        size = default_batch_size(env, episodes, None, batching.resolve(run.config.env_batching, env))
+        return table2.episode_reference(table2.policy_in_domains(env, run.config, run.ts, size))
+    size = default_batch_size(env, episodes, None, batching.resolve("auto", env))
+    if reference == "box_reach":
+        return table2.episode_reference(table2.box_reach_in_domains(env, size))
+    if reference == "random":
+        return table2.episode_reference(table2.random_in_domains(env, sources.random_action_std, size))
+    raise ValueError(f"no Table II reference in given domains for collector {reference!r}")
+
+
+# table2's record keys -> results.json's per-collector metrics
+TABLE2_KEYS = {"error_after": "next_state_error_after", "error_vs_n": "next_state_error_vs_t",
+               "curve_lengths": "next_state_curve_lengths", "error_by_dim": "next_state_error_by_dim",
+               "error_by_region": "next_state_error_by_region", "best_step": "next_state_best_step",
+               "updates_run": "next_state_updates_run", "floor_after": "next_state_floor_after",
+               "floor_vs_n": "next_state_floor_vs_t", "floor_by_region": "next_state_floor_by_region"}
+
+
+def table2_record(protocol: Protocol, env: Any, reference, train, held, config, seed: int) -> dict[str, Any]:
+    """Table II's metrics of one collector (``domcur_jax.evaluation.table2``; spots adds the
+    regions and the Bayes floor, ``spots_table2``)."""
+    from domcur_jax.evaluation import spots_table2, table2
+
+    settings = table2.Table2Settings(after=protocol.pred_after)
+    breakdown = spots_table2.breakdown(env, settings) if protocol.env_name == "spots" else None
+    r = table2.evaluate_collector(train, held, reference, context_config(config), seed, settings, protocol.dims,
+                                  breakdown)
+    return {**{TABLE2_KEYS[k]: v for k, v in r.items() if k in TABLE2_KEYS},
+            "next_state_validation": {"steps": r["validation_steps"], "losses": r["validation_losses"]}}
 
 
 def evaluate_seed(seed: int, protocol: Protocol, env: Any, collect: Mapping[str, Collect],
-                  labels: Mapping[str, str], bar: Any, figures: Path | None = None) -> SeedResult:
-    """Seed ``seed`` of the evaluation; ``bar`` is a tqdm bar advanced once per task, ``figures``
-    (if given) receives each collector's trajectory figure."""
+                  labels: Mapping[str, str], bar: Any, reference, figures: Path | None = None) -> SeedResult:
+    """Seed ``seed`` of the evaluation; ``reference`` is Table II's ``table2.Reference``
+    (``reference_in_domains``), ``bar`` a tqdm bar advanced once per task, ``figures`` (if
+    given) receives each collector's trajectory figure."""
     import numpy as np
 
     from domcur_jax.evaluation import sequence_models as sm
-    from domcur_jax.evaluation.collectors import truncate
 
     s = protocol.settings
     seconds = dict.fromkeys(PHASES, 0.0)
@@ -179,8 +209,6 @@ def evaluate_seed(seed: int, protocol: Protocol, env: Any, collect: Mapping[str,
                 per[name]["bayes_loglik"] = [float(v) for v in ll.mean(axis=0)]
                 per[name]["bayes_loglik_episode_std"] = [float(v) for v in ll.std(axis=0)]
     splits = {name: split_episodes(seed, i, data[name], s.sequence_steps) for i, name in enumerate(protocol.collectors)}
-    ref_test = splits[protocol.reference][1]
-    common = sm.delta_statistics(truncate(data[protocol.reference], s.sequence_steps))
     id_config, ns_config = model_configs(s, seed)
     for name in protocol.collectors:
         train, held = splits[name]
@@ -195,17 +223,6 @@ def evaluate_seed(seed: int, protocol: Protocol, env: Any, collect: Mapping[str,
             rec["identifier_best_step"] = ident.validation.best_step
             rec["identifier_updates_run"] = ident.validation.updates_run
             rec["identifier_validation"] = validation_curve(ident.validation)
-        if protocol.env_name in CONTEXT_TABLE2_ENVS:  # Table II: adapt on this collector, predict Uniform
-            with task(f"next-state model on {name}", "next_state_s"):
-                rec.update(spots_table2_record(env, train, held, ns_config, seed, protocol.pred_after))
-            continue
         with task(f"next-state model on {name}", "next_state_s"):
-            model = sm.train_next_state(train, ns_config)
-            curve = np.asarray(sm.next_state_error(model, ref_test, common, protocol.dims))
-            rec["next_state_error_vs_t"] = [float(v) for v in curve]
-            rec["next_state_error_after"] = sm.prediction_error_after(curve, protocol.pred_after)
-            rec["final_next_state_loss"] = float(np.mean(np.asarray(model.losses)[-20:]))
-            rec["next_state_best_step"] = model.validation.best_step
-            rec["next_state_updates_run"] = model.validation.updates_run
-            rec["next_state_validation"] = validation_curve(model.validation)
+            rec.update(table2_record(protocol, env, reference, train, held, ns_config, seed))
     return SeedResult(per_collector=per, seconds=seconds)

@@ -14,9 +14,10 @@ import dataclasses
 from experiments.cli import UsageError
 
 TRAIN_FRACTION = 0.8  # of each collector's episodes train the models; the rest are held out
-PREDICTION_AFTER = 50  # observed samples before the Table II next-state error
+PREDICTION_AFTER = 50  # the paper's n: collector transitions observed before the Table II error
 XI_ERROR_AFTER = {"spots": 50, "fetchslide": 50, "findbox": 200, "scene": 50}  # samples before the Table I xi error
-CONTEXT_TABLE2_ENVS = ("spots",)  # Table II adapts on the collector's data, predicts reference transitions
+DIMS_LABELS = {"spots": "x, y and alpha", "fetchslide": "the puck's position and velocity",
+               "findbox": "the joint positions and velocities"}  # Table II's scored state dimensions
 PAPER_ENV_NAMES = {"spots": "SpotsAndHoneypots", "fetchslide": "FetchSlide", "findbox": "PandaFindBox",
                    "scene": "Scene"}
 
@@ -44,6 +45,7 @@ class EvalSettings:
     lr_decay_factor: float = 0.3  # of the learning rate at each of them
     next_state_lstm_size: int | None = None  # the next-state model's sizes (None: its config's default)
     next_state_post_hidden: tuple[int, ...] | None = None
+    prediction_after: int = PREDICTION_AFTER  # Table II: collector transitions observed before the error
 
     def next_state_sizes(self) -> dict:
         """The next-state model's size fields that this evaluation sets."""
@@ -105,16 +107,17 @@ class Protocol:
 
     env_name: str
     collectors: tuple[str, ...]  # in table order
-    reference: str  # the collector whose held-out data test every next-state model
+    reference: str  # the collector whose transitions, drawn in each episode's domain, Table II predicts
     settings: EvalSettings
     xi_after: int  # Table I: xi error after this many samples
-    pred_after: int  # Table II: next-state error after this many observed samples
+    pred_after: int  # Table II: next-state error after this many of the collector's transitions
     dims: tuple[int, ...] | None  # state dimensions Table II scores (None: all)
+    dims_label: str  # what they are, in words
     bayes_ns: tuple[int, ...]  # spots: n of the Bayes log-likelihoods; empty elsewhere
 
 
 def make_protocol(env_name: str, collectors: list[str], reference: str, settings: EvalSettings) -> Protocol:
-    dims = None
+    dims, dims_label = None, DIMS_LABELS.get(env_name, "every state dimension")
     if env_name == "fetchslide":  # the paper: friction moves only the puck
         from envs import fetch_slide
 
@@ -127,5 +130,6 @@ def make_protocol(env_name: str, collectors: list[str], reference: str, settings
     return Protocol(
         env_name=env_name, collectors=tuple(collectors), reference=reference, settings=settings,
         xi_after=min(XI_ERROR_AFTER[env_name], settings.sequence_steps),
-        pred_after=min(PREDICTION_AFTER, settings.sequence_steps - 1), dims=dims, bayes_ns=bayes_ns,
+        pred_after=min(settings.prediction_after, settings.sequence_steps), dims=dims, dims_label=dims_label,
+        bayes_ns=bayes_ns,
     )
