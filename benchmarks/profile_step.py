@@ -3,6 +3,7 @@
     python -m benchmarks.profile_step [--env spots] [--num-envs 4096] [--preset auto]
                                       [--phase train_step] [--warmup 2] [--iterations 3]
                                       [--top 15] [--no-cache] --out DIR [--trace-dir DIR]
+                                      [--filter parallel|stepwise] [--deterministic]
 
 Builds ``make_train`` for the env at ``--num-envs`` (default: the preset's) and starts its
 state at the first iteration of ``--phase`` (``train_step``: the PPO phase, after the warm-up
@@ -19,6 +20,10 @@ that run XLA's ops), their busy time and event count per iteration, busy time ov
 wall time (summed over lines: above 1 where several run at once), and the ``--top`` ops by
 own time (an event's time less that of the events nested in it). A GPU's tracer keeps a
 bounded number of kernel events (a few million): trace one iteration of a long step.
+``--filter stepwise`` builds the step with the model's belief filter run one transition at a
+time (``kalman.filter_beliefs_stepwise``) instead of in parallel over time, to measure what
+the parallel filter saves on the same card; ``--deterministic`` turns on XLA:GPU's
+deterministic operations, to measure their cost. Both are in the summary and its file name.
 """
 from __future__ import annotations
 
@@ -35,10 +40,14 @@ import jax.numpy as jnp
 
 import envs
 from benchmarks import common, steps_per_sec
+from domcur_jax import kalman
 from domcur_jax.config import TrainConfig
 from domcur_jax.train import make_train
 from experiments import cli
 from experiments.configs import presets
+
+# The whole-sequence belief filters ``--filter`` chooses between (the same beliefs, tests/test_kalman.py).
+FILTERS = {"parallel": kalman.filter_beliefs, "stepwise": kalman.filter_beliefs_stepwise}
 
 # Timeline lines of a device plane that are not its streams (the profiler's xplane schema):
 # its kernels grouped another way, launch statistics and counters.
@@ -188,8 +197,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache (a cold compile)")
     p.add_argument("--out", required=True, type=Path, help="folder of the summary JSON")
     p.add_argument("--trace-dir", type=Path, help="folder of the trace (default OUT/trace_<env>_<num_envs>)")
+    p.add_argument("--filter", default="parallel", choices=FILTERS,
+                   help="the model's whole-sequence belief filter: parallel over time (the library's, default) "
+                        "or stepwise (one update per transition, the tests' reference), to time one against the other")
+    p.add_argument("--deterministic", action="store_true", help="XLA:GPU's deterministic operations (its cost)")
     args = p.parse_args(argv)
-    cli.prepare_backend(args.env)
+    cli.prepare_backend(args.env, deterministic=args.deterministic)
+    kalman.filter_beliefs = FILTERS[args.filter]  # read by BKF.filter_sequence at trace time
     preset, base, env = steps_per_sec.setup(args.env, args.preset, cache=not args.no_cache)
     num_envs = args.num_envs or base.num_envs
     try:
@@ -200,11 +214,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.phase == "train_step_warmup" and args.warmup + args.iterations > config.model_warmup:
         p.error(f"--warmup + --iterations ({args.warmup + args.iterations}) run past the model-only warm-up "
                 f"({config.model_warmup} iterations)")
-    name = f"{args.env}_{num_envs}"
+    name = f"{args.env}_{num_envs}" + ("" if args.filter == "parallel" else f"_{args.filter}") \
+        + ("_deterministic" if args.deterministic else "")
     trace_dir = args.trace_dir or args.out / f"trace_{name}"
     if trace_dir.exists() and any(trace_dir.iterdir()):
         p.error(f"--trace-dir {trace_dir} exists and is not empty; choose a new folder")
     summary = {"env": args.env, "preset": preset.name, **common.metadata(), "cache": not args.no_cache,
+               "filter": args.filter, "deterministic": args.deterministic,
                "warmup": args.warmup, "iterations": args.iterations,
                **profile(env, config, train, args.phase, args.warmup, args.iterations, trace_dir, args.top)}
     path = common.write_json(args.out / f"profile_{name}.json", summary)

@@ -3,6 +3,7 @@ each seed's policy, to see how a result depends on the seed and on a setting.
 
     python -m benchmarks.seed_sweep --env spots --variants VARIANTS.json [--seeds 4]
                                     [--preset auto] [--time-budget 600] [--json OUT.jsonl]
+                                    [--iterations N] [--deterministic]
 
 VARIANTS.json is a list of ``[name, overrides]``: ``overrides`` replaces TrainConfig
 fields of the preset, with nested ``"model"`` / ``"ppo"`` dicts for ModelConfig /
@@ -14,7 +15,9 @@ GPU, where one seed leaves the card mostly idle; seed s starts from the same key
 then 100 fresh episodes per seed are summarised as ``experiments.run`` does. A variant
 starts only while ``--time-budget`` seconds have not passed; each finished variant is
 appended to ``--json`` as one line (with ``benchmarks.common.metadata()``), so a cut run
-keeps what it did.
+keeps what it did. ``--iterations`` sets every variant's run length (a quick check of a
+grid); ``--deterministic`` turns on XLA:GPU's deterministic operations, as
+``experiments.run --deterministic`` does, so that a grid repeats exactly.
 """
 from __future__ import annotations
 
@@ -29,6 +32,7 @@ from benchmarks import common
 from domcur_jax import compilation_cache
 from domcur_jax.collect import make_collect
 from domcur_jax.train import make_train
+from experiments import cli
 from experiments.configs import presets
 from experiments.train.seeds import batched, seed_keys, seed_slice
 from experiments.summaries import SUMMARIES
@@ -45,14 +49,22 @@ def main(argv: list[str] | None = None) -> None:
                    help="seconds after which no new variant is started")
     p.add_argument("--eval-episodes", type=int, default=100)
     p.add_argument("--json", help="append one JSON line per finished variant here")
+    p.add_argument("--iterations", type=int, help="every variant's run length (default: each variant's own)")
+    p.add_argument("--deterministic", action="store_true", help="XLA:GPU's deterministic operations")
     args = p.parse_args(argv)
-    if args.seeds <= 0 or args.eval_episodes <= 0:
-        p.error("--seeds and --eval-episodes must be positive")
+    if args.seeds <= 0 or args.eval_episodes <= 0 or (args.iterations is not None and args.iterations <= 0):
+        p.error("--seeds, --eval-episodes and --iterations must be positive")
+    try:
+        cli.prepare_backend(args.env, deterministic=args.deterministic)
+    except cli.UsageError as e:
+        p.error(str(e))
     try:
         with open(args.variants) as f:
             variants = json.load(f)
         preset = presets.get(args.env, args.preset)
         built = [(name, *presets.with_overrides(preset, overrides)) for name, overrides in variants]
+        if args.iterations is not None:
+            built = [(name, config, args.iterations) for name, config, _ in built]
     except (OSError, ValueError, TypeError) as e:
         p.error(f"bad --variants file {args.variants!r}: {e}")
     compilation_cache.enable()
@@ -86,7 +98,7 @@ def main(argv: list[str] | None = None) -> None:
             with open(args.json, "a") as f:
                 f.write(json.dumps({
                     "name": name, "config": repr(config), "iterations": iterations, "seeds": args.seeds,
-                    "train_seconds": train_seconds, **common.metadata(),
+                    "train_seconds": train_seconds, "deterministic": args.deterministic, **common.metadata(),
                     "progress": progress, "summaries": summaries,
                 }) + "\n")
 

@@ -39,6 +39,20 @@ def filter_beliefs(
     return jnp.concatenate([prior_mean[None], mean]), jnp.concatenate([prior_var[None], var])
 
 
+def filter_beliefs_stepwise(
+    prior_mean: jax.Array, prior_var: jax.Array, m: jax.Array, r: jax.Array, process_noise: float
+) -> tuple[jax.Array, jax.Array]:
+    """``filter_beliefs`` as H sequential ``update`` steps: the reference the tests hold the
+    parallel filter to, and what ``benchmarks.profile_step --filter stepwise`` times against it."""
+
+    def step(belief, mr):
+        new = update(*belief, *mr, process_noise)
+        return new, new
+
+    _, (mean, var) = jax.lax.scan(step, (prior_mean, prior_var), (m, r))
+    return jnp.concatenate([prior_mean[None], mean]), jnp.concatenate([prior_var[None], var])
+
+
 def _static_posteriors(prior_mean, prior_var, m, r):
     """Beliefs after 1..H measurements of a static latent, as cumulative sums in information form."""
     precision = 1.0 / prior_var + jnp.cumsum(1.0 / r, axis=0)

@@ -6,16 +6,22 @@ Runs the steps below in this order, each only if the time it is expected to need
 left of ``--seconds``, and packs what each step wrote into ``RESULTS_DIR/<step>.tar.gz`` as soon as
 it ends (small JSON, figures and lean policy exports; never full checkpoints):
 
-  findbox_train  the findbox gpu preset for seeds 0-3 as one vmapped train_step (lean run
-                 directories), then benchmarks/results/findbox_seeds_gpu.json's rows
+  findbox_train  the findbox gpu preset for seeds 0-3 as one vmapped train_step with
+                 --deterministic (lean run directories), then findbox_seeds_gpu.json's rows ("run": 1)
+  findbox_repeat the same command again into a new folder: rows with "run": 2, to compare
   findbox_eval   Tables I and II of findbox on seed 0's domain-curiosity policy, from this
                  session's findbox_train or from ``--policies`` (an unpacked findbox_train)
   peers          benchmarks.peers: findbox at 2048 envs, spots at 4096 and 16384; Brax's PPO
                  with episode-length unrolls and with 10-step unrolls at the same gradient work
   profile        benchmarks.profile_step: a jax.profiler trace of the train_step (PPO phase,
-                 cold compile) of spots at 4096 envs (3 iterations) and findbox at 2048 (1):
-                 each summary JSON (compile, iteration seconds, top ops by device time), and
-                 each perfetto trace of at most 6 MiB (larger traces stay under --work)
+                 cold compile) of spots at 4096 envs (3 iterations) and findbox at 2048 (1),
+                 each with the parallel and the stepwise belief filter (what the parallel one
+                 saves), and spots with --deterministic (its cost): each summary JSON (compile,
+                 iteration seconds, top ops by device time), and each perfetto trace of at most
+                 6 MiB (larger traces stay under --work)
+  findbox_grid   benchmarks.seed_sweep of findbox over benchmarks/variants/findbox_gpu_rule.json,
+                 4 seeds of each variant in one vmapped train_step, --deterministic
+  spots_grid     the same for spots over benchmarks/variants/spots_gpu_rule.json
   fetchslide     the fetchslide Tables I and II (its gpu preset's policies trained there)
   spots          the spots gpu preset, end to end
   findbox_probe  benchmarks.findbox_model_probe at its gpu size, the preset's model and the pair loss
@@ -57,6 +63,8 @@ class Sizes:
     peers_spots: tuple[str, ...]
     profile_spots: tuple[str, ...]
     profile_findbox: tuple[str, ...]
+    grid: tuple[str, ...]  # seed_sweep's size arguments
+    grid_variants: str  # its variants file in benchmarks/variants/ ("{env}" is the env's name)
     fetchslide: tuple[str, ...]
     spots: tuple[str, ...]
     findbox_probe: tuple[str, ...]
@@ -78,8 +86,10 @@ class Context:
 
 
 GPU = Sizes(
-    expected_s={"findbox_train": 420, "findbox_eval": 300, "peers": 420, "profile": 300, "fetchslide": 540,
-                "spots": 480, "findbox_probe": 240, "env_throughput": 280},  # on one H100
+    expected_s={"findbox_train": 540, "findbox_repeat": 540, "findbox_eval": 300, "peers": 420, "profile": 420,
+                "findbox_grid": 560, "spots_grid": 560, "fetchslide": 540, "spots": 480, "findbox_probe": 240,
+                "env_throughput": 280},  # on one H100 or H200
+
     seeds=("0", "1", "2", "3"),
     findbox_train=("--preset", "gpu"),
     findbox_eval=("--preset", "gpu", "--episodes", "2000", "--evaluator-steps", "1500"),
@@ -87,6 +97,8 @@ GPU = Sizes(
     peers_spots=("--num-envs", "4096", "16384"),
     profile_spots=("--num-envs", "4096", "--warmup", "2", "--iterations", "3"),
     profile_findbox=("--num-envs", "2048", "--warmup", "1", "--iterations", "1"),  # a GPU tracer keeps a few M kernels
+    grid=("--preset", "cpu", "--seeds", "4"),
+    grid_variants="{env}_gpu_rule.json",
     fetchslide=("--preset", "gpu", "--seeds", "2"),
     spots=("--preset", "gpu"),
     findbox_probe=("--size", "gpu"),
@@ -103,6 +115,8 @@ SMOKE = Sizes(
     peers_spots=("--preset", "cpu", "--num-envs", "8", "--quick"),
     profile_spots=("--preset", "cpu", "--num-envs", "8", "--warmup", "1", "--iterations", "2"),
     profile_findbox=("--preset", "cpu", "--num-envs", "4", "--warmup", "0", "--iterations", "1"),
+    grid=("--preset", "cpu", "--seeds", "2", "--iterations", "2", "--eval-episodes", "2"),
+    grid_variants="smoke.json",
     fetchslide=("--preset", "cpu", "--seeds", "1", "--episodes", "10", "--evaluator-steps", "2",
                 "--train-iterations", "2", "--train-num-envs", "4"),
     spots=("--preset", "cpu", "--iterations", "2", "--num-envs", "8", "--eval-episodes", "6"),
@@ -145,14 +159,19 @@ def copy_run_files(runs: Path, dest: Path) -> None:
             shutil.copy2(path, target)
 
 
-def findbox_train(out: Path, left: float, ctx: Context) -> None:
+def findbox_train(out: Path, left: float, ctx: Context, run_number: int = 1) -> None:
     log = out / "log.txt"
+    runs = ctx.findbox_runs if run_number == 1 else ctx.work / f"findbox-seeds-run{run_number}"
     started = time.time()
     run(python("-m", "experiments.run", "--env", "findbox", *ctx.sizes.findbox_train, "--seeds", *ctx.sizes.seeds,
-               "--checkpoint-every", "0", "--out", str(ctx.findbox_runs)), log, left - 30)
-    copy_run_files(ctx.findbox_runs, out / "runs")
-    run(python("-m", "benchmarks.findbox_seeds", str(ctx.findbox_runs), "--train-seconds", f"{time.time() - started:.0f}",
-               "--json", str(out / "findbox_seeds_gpu.json")), log, 60)
+               "--deterministic", "--checkpoint-every", "0", "--out", str(runs)), log, left - 30)
+    copy_run_files(runs, out / "runs")
+    run(python("-m", "benchmarks.findbox_seeds", str(runs), "--train-seconds", f"{time.time() - started:.0f}",
+               "--run", str(run_number), "--json", str(out / "findbox_seeds_gpu.json")), log, 60)
+
+
+def findbox_repeat(out: Path, left: float, ctx: Context) -> None:
+    findbox_train(out, left, ctx, run_number=2)
 
 
 def findbox_eval(out: Path, left: float, ctx: Context) -> None:
@@ -180,15 +199,33 @@ def peers(out: Path, left: float, ctx: Context) -> None:
 PACKED_TRACE_BYTES = 6 * 2**20
 
 
+PROFILE_VARIANTS = {"spots": ((), ("--filter", "stepwise"), ("--deterministic",)),
+                    "findbox": ((), ("--filter", "stepwise"))}
+
+
 def profile(out: Path, left: float, ctx: Context) -> None:
     sizes = ctx.sizes
     log = out / "log.txt"
     deadline = time.time() + left
-    for env_name, args, share in (("spots", sizes.profile_spots, 0.4 * left), ("findbox", sizes.profile_findbox, None)):
-        trace_dir = ctx.work / "profile" / env_name
-        run(python("-m", "benchmarks.profile_step", "--env", env_name, *args, "--no-cache", "--out", str(out),
-                   "--trace-dir", str(trace_dir)), log, share or deadline - time.time() - 10)
-        copy_small(trace_dir.rglob("perfetto_trace.json.gz"), out / f"trace_{env_name}", PACKED_TRACE_BYTES, log)
+    jobs = [(env_name, args, variant) for env_name, args in (("spots", sizes.profile_spots), ("findbox", sizes.profile_findbox))
+            for variant in PROFILE_VARIANTS[env_name]]
+    for i, (env_name, args, variant) in enumerate(jobs):
+        trace_dir = ctx.work / "profile" / f"{env_name}{i}"
+        run(python("-m", "benchmarks.profile_step", "--env", env_name, *args, *variant, "--no-cache", "--out", str(out),
+                   "--trace-dir", str(trace_dir)), log, (deadline - time.time() - 10) / (len(jobs) - i))
+        copy_small(trace_dir.rglob("perfetto_trace.json.gz"), out / f"trace_{env_name}{i}", PACKED_TRACE_BYTES, log)
+
+
+def grid(env_name: str):
+    """A step: ``benchmarks.seed_sweep`` of ``env_name`` over its variants file (``Sizes.grid_variants``)."""
+
+    def step(out: Path, left: float, ctx: Context) -> None:
+        run(python("-m", "benchmarks.seed_sweep", "--env", env_name, *ctx.sizes.grid, "--deterministic",
+                   "--variants", str(REPO / "benchmarks" / "variants" / ctx.sizes.grid_variants.format(env=env_name)),
+                   "--time-budget", f"{0.5 * left:.0f}", "--json", str(out / f"{env_name}_grid.jsonl")),
+            out / "log.txt", left - 20)
+
+    return step
 
 
 def copy_small(files: Iterable[Path], dest: Path, max_bytes: int, log: Path) -> None:
@@ -236,7 +273,8 @@ def env_throughput(out: Path, left: float, ctx: Context) -> None:
                    "--json", str(out / f"{env_name}_env.json")), log, share or deadline - time.time() - 10)
 
 
-STEPS = {"findbox_train": findbox_train, "findbox_eval": findbox_eval, "peers": peers, "profile": profile,
+STEPS = {"findbox_train": findbox_train, "findbox_repeat": findbox_repeat, "findbox_eval": findbox_eval,
+         "peers": peers, "profile": profile, "findbox_grid": grid("findbox"), "spots_grid": grid("spots"),
          "fetchslide": fetchslide, "spots": spots, "findbox_probe": findbox_probe, "env_throughput": env_throughput}
 
 

@@ -96,9 +96,14 @@ def test_peers_and_profile_steps_run_their_benchmarks_and_bring_back_small_trace
     out, work = tmp_path / "out", tmp_path / "work"
     assert session.main([str(out), "--smoke", "--steps", "profile", "peers", "--work", str(work)]) == 0
     modules = [(c[1], c[c.index("--env") + 1]) for c in commands]
-    assert modules == [("benchmarks.peers", "findbox"), ("benchmarks.peers", "spots"),
-                       ("benchmarks.profile_step", "spots"), ("benchmarks.profile_step", "findbox")]
+    assert modules == [("benchmarks.peers", "findbox"), ("benchmarks.peers", "spots")] + \
+        [("benchmarks.profile_step", "spots")] * 3 + [("benchmarks.profile_step", "findbox")] * 2
     profiles = [c for c in commands if c[1] == "benchmarks.profile_step"]
+    # Each env with the parallel and the stepwise filter; spots also with --deterministic.
+    variants = [(c[c.index("--env") + 1], "stepwise" in c, "--deterministic" in c) for c in profiles]
+    assert variants == [("spots", False, False), ("spots", True, False), ("spots", False, True),
+                        ("findbox", False, False), ("findbox", True, False)]
+    assert len({c[c.index("--trace-dir") + 1] for c in profiles}) == len(profiles)  # a new trace folder each
     assert all("--no-cache" in c and Path(c[c.index("--trace-dir") + 1]).is_relative_to(work) for c in profiles)
     assert profiles[0][profiles[0].index("--env") + 2:][:len(session.SMOKE.profile_spots)] == \
         list(session.SMOKE.profile_spots)
@@ -106,7 +111,7 @@ def test_peers_and_profile_steps_run_their_benchmarks_and_bring_back_small_trace
         names = set(tar.getnames())
         log = tar.extractfile("profile/log.txt").read().decode()
     assert {"profile/profile_spots.json", "profile/profile_findbox.json",
-            "profile/trace_spots/perfetto_trace.json.gz"} <= names
+            "profile/trace_spots0/perfetto_trace.json.gz", "profile/trace_spots2/perfetto_trace.json.gz"} <= names
     assert not any("findbox/" in n or n.startswith("profile/trace_findbox") or n.endswith(".xplane.pb") for n in names)
     assert "stays on the machine" in log and "findbox" in log.split("stays on the machine")[0].splitlines()[-1]
 
@@ -176,3 +181,30 @@ def test_profile_step_refuses_bad_input_in_one_line(tmp_path, capsys, argv, mess
         profile_step.main(["--env", "spots", "--preset", "cpu", *argv, "--out", str(tmp_path)])
     err = capsys.readouterr().err.strip()
     assert exit_.value.code == 2 and message in err and "\n" not in err
+
+
+def test_findbox_repeat_and_the_grids_run_deterministic_commands_into_new_folders(session, tmp_path, monkeypatch):
+    """findbox_train and findbox_repeat train the same command, --deterministic, into two run
+    folders and number their rows 1 and 2; each grid sweeps its env's variants file (commands faked)."""
+    commands = []
+
+    def fake_run(command, log, timeout):
+        commands.append(command[1:])
+        return session._run([sys.executable, "-c", "pass"], log, 30)
+
+    monkeypatch.setattr(session, "run", fake_run)
+    monkeypatch.setattr(session, "copy_run_files", lambda runs, dest: None)
+    out, work = tmp_path / "out", tmp_path / "work"
+    steps = ["findbox_train", "findbox_repeat", "findbox_grid", "spots_grid"]
+    assert session.main([str(out), "--smoke", "--steps", *steps, "--work", str(work)]) == 0
+    trains = [c for c in commands if c[1] == "experiments.run"]
+    rows = [c for c in commands if c[1] == "benchmarks.findbox_seeds"]
+    grids = [c for c in commands if c[1] == "benchmarks.seed_sweep"]
+    assert len(trains) == len(rows) == len(grids) == 2
+    assert all("--deterministic" in c for c in trains + grids)
+    assert trains[0][:trains[0].index("--out")] == trains[1][:trains[1].index("--out")]
+    folders = [c[c.index("--out") + 1] for c in trains]
+    assert folders[0] != folders[1] and [r[2] for r in rows] == folders
+    assert [r[r.index("--run") + 1] for r in rows] == ["1", "2"]
+    assert [g[g.index("--env") + 1] for g in grids] == ["findbox", "spots"]
+    assert all(Path(g[g.index("--variants") + 1]).is_file() for g in grids)

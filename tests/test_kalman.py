@@ -12,15 +12,7 @@ LATENT = 3
 NOISES = (0.0, 0.05)
 
 
-def sequential_beliefs(prior_mean, prior_var, m, r, q):
-    """The reference: ``kalman.update`` applied one measurement at a time, beliefs 0..H."""
-
-    def step(belief, mr):
-        new = kalman.update(*belief, *mr, q)
-        return new, new
-
-    _, (means, vars_) = jax.lax.scan(step, (prior_mean, prior_var), (m, r))
-    return jnp.concatenate([prior_mean[None], means]), jnp.concatenate([prior_var[None], vars_])
+sequential_beliefs = kalman.filter_beliefs_stepwise  # the reference: one update per measurement
 
 
 def random_sequence(seed, steps, dtype=jnp.float32):
