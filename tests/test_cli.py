@@ -23,6 +23,7 @@ def call(argv, capsys):
     except SystemExit as exit_:  # argparse errors
         code = exit_.code
     captured = capsys.readouterr()
+    call.out = captured.out  # what the command printed, for the tests that read it
     return code, captured.err.strip()
 
 
@@ -94,6 +95,7 @@ def test_tiny_run_writes_outputs_and_resumes_exactly(capsys, in_tmp):
     # checkpoint every iteration: the final save meets an existing step
     code, err = call(TINY + ["--iterations", "3", "--checkpoint-every", "1", "--out", "straight"], capsys)
     assert code == 0, err
+    assert "[domcur-jax] preset cpu, as measured on a CPU:" in call.out  # the preset's claim, at start
     straight = in_tmp / "straight"
     for name in ("config.json", "metrics.jsonl", "summary.json", "trajectories.png", "learning_curves.png",
                  "checkpoints", "tb"):

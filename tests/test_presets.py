@@ -1,5 +1,7 @@
 """Every environment has cpu, gpu and paper presets that build; the paper preset holds the
 paper's stated settings; unknown names are one clear error."""
+import re
+
 import pytest
 
 from domcur_jax.config import TrainConfig
@@ -78,3 +80,26 @@ def test_overrides_replace_nested_fields_and_keep_the_rest():
         presets.with_overrides(preset, {"model": {"no_such_field": 1}})
     with pytest.raises(ValueError, match="model.causal_window must be a positive integer or None, got 0"):
         presets.with_overrides(preset, {"model": {"causal_window": 0}})
+
+
+@pytest.mark.parametrize("env_name", presets.environments())
+@pytest.mark.parametrize("preset_name", ["cpu", "gpu", "paper"])
+def test_a_preset_says_at_start_what_it_was_measured_to_do_or_that_it_has_not_run(env_name, preset_name):
+    """A claim per backend the preset has run on, naming its card and date; elsewhere the start
+    line says it has not been run there."""
+    preset = presets.get(env_name, preset_name)
+    for backend in ("cpu", "gpu"):
+        note = preset.start_note(backend)
+        if backend in preset.measured:
+            claim = preset.measured[backend]
+            assert claim in note and re.search(r"20\d\d-\d\d-\d\d", claim)
+            assert ("cores" in claim) if backend == "cpu" else ("NVIDIA" in claim)
+        else:
+            assert f"has not been run on a {backend.upper()}" in note
+    assert preset.start_note("cuda") == preset.start_note("gpu")  # any accelerator is a GPU
+
+
+def test_presets_that_have_not_run_on_a_backend_say_so():
+    assert "has not been run on a GPU" in presets.get("fetchslide", "gpu").start_note("gpu")
+    assert "has not been run" in presets.get("spots", "paper").start_note("cpu")
+    assert "as measured on a GPU" in presets.get("findbox", "gpu").start_note("gpu")

@@ -23,12 +23,30 @@ class Preset:
     # Keyword overrides for ``envs.make`` (the experiment's environment set-up).
     env_overrides: dict = dataclasses.field(default_factory=dict)
     size: str = ""  # "cpu" or "gpu": what the run and its evaluation are sized for ("": the name)
+    # What the preset was measured to do, by backend ("cpu" / "gpu"), each claim with its card
+    # and date (benchmarks/RESULTS.md); a backend it has not been run on has no entry.
+    measured: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.size:
             object.__setattr__(self, "size", self.name)
         if self.size not in SIZES:
             raise ValueError(f"preset {self.name!r}: size {self.size!r} is not one of {', '.join(SIZES)}")
+        if unknown := set(self.measured) - set(SIZES):
+            raise ValueError(f"preset {self.name!r}: measured on {sorted(unknown)}; allowed: {', '.join(SIZES)}")
+
+    def start_note(self, backend: str) -> str:
+        return start_note(self.name, self.measured, backend)
+
+
+def start_note(preset_name: str, measured: dict, backend: str) -> str:
+    """The line a run prints at start: what preset ``preset_name`` was measured to do on
+    ``backend`` ("cpu", or any accelerator: "gpu"), or that it has not been run there."""
+    kind = "cpu" if backend == "cpu" else "gpu"
+    if kind in measured:
+        return f"preset {preset_name}, as measured on a {kind.upper()}: {measured[kind]}"
+    return (f"preset {preset_name} has not been run on a {kind.upper()} to a measured result: what it "
+            f"gives here is not known (benchmarks/RESULTS.md)")
 
 
 def backend_size() -> str:
@@ -58,7 +76,7 @@ def paper_config(train: TrainConfig) -> TrainConfig:
 def paper_preset(sized_like: Preset) -> Preset:
     """The ``paper`` preset: ``paper_config`` of ``sized_like``'s training settings."""
     return dataclasses.replace(
-        sized_like, name="paper", size=sized_like.size, train=paper_config(sized_like.train),
+        sized_like, name="paper", size=sized_like.size, train=paper_config(sized_like.train), measured={},
         description=f"the paper's stated settings (pi(a|s), white noise, Eq. 6 pair loss, 4 model epochs, "
                     f"25 000-episode buffer, lambda 1e4) sized like the {sized_like.size} preset: "
                     f"{sized_like.train.num_envs} parallel episodes x {sized_like.iterations} iterations",
@@ -78,12 +96,20 @@ def _spots(name: str) -> Preset:
             TrainConfig(num_envs=256, ppo=PPOConfig(entropy_coef=0.01, noise_exponent=1.0), **common),
             iterations=900,
             description="small CPU run: 256 parallel episodes x 900 iterations (300 model-only)",
+            measured={
+                "cpu": "domain curiosity entered all three spots in 100 / 89 / 100 / 95 % of evaluation "
+                       "episodes, seeds 0-3 (2 cores, 2026-12-16)",
+                "gpu": "all three spots in 0 / 100 / 0 / 100 % of evaluation episodes, seeds 0-3 "
+                       "(NVIDIA H200, 2026-12-22)",
+            },
         )
     return Preset(
         "gpu",
         TrainConfig(num_envs=4096, ppo=PPOConfig(entropy_coef=0.01, minibatches=16, noise_exponent=1.0), **common),
         iterations=900,
-        description="GPU run: 4096 parallel episodes x 900 iterations (300 model-only; not run on a GPU yet)",
+        description="GPU run: 4096 parallel episodes x 900 iterations (300 model-only)",
+        measured={"gpu": "all three spots in 0 % of evaluation episodes, seed 0 (NVIDIA H100) and seed 1 "
+                         "(NVIDIA H200), 2026-12-21: it does not yet do what the cpu preset does"},
     )
 
 
@@ -114,6 +140,12 @@ def _findbox(name: str) -> Preset:
             description="small CPU run (32 episodes x 180 iterations, ~15 min on 2 cores; the paper's "
                         "scale needs a GPU)",
             env_overrides=FINDBOX_START,
+            measured={
+                "cpu": "the box touched in 93 % of evaluation episodes against random actions' 10 %, "
+                       "seed 0 (2 cores, 2026-12-18)",
+                "gpu": "the box touched in 80 / 55 / 60 / 35 % of evaluation episodes, seeds 0-3 "
+                       "(NVIDIA H200, 2026-12-22)",
+            },
         )
     return Preset(
         "gpu",
@@ -122,6 +154,9 @@ def _findbox(name: str) -> Preset:
         iterations=120,
         description="GPU run: 512 parallel episodes x 120 iterations",
         env_overrides=FINDBOX_START,
+        measured={"gpu": "the box touched in 63 / 77 / 87 / 87 % of evaluation episodes, seeds 0-3, against "
+                         "random actions' 7-12 %; another run of the same seeds 56 / 43 / 54 / 91 % "
+                         "(NVIDIA H100, 2026-12-21)"},
     )
 
 

@@ -89,6 +89,7 @@ def execute(plan: RunPlan | SeedGroupPlan, warm_start: WarmStart | None = None,
     import envs
     from domcur_jax import compilation_cache, sharding
     from domcur_jax.train import make_train
+    from experiments.configs import presets
 
     runs = runs_of(plan)
     is_batch = isinstance(plan, SeedGroupPlan)
@@ -108,6 +109,7 @@ def execute(plan: RunPlan | SeedGroupPlan, warm_start: WarmStart | None = None,
     print(f"[domcur-jax] env={first.env_name} method={first.method} preset={first.preset_name} "
           f"backend={jax.default_backend()} devices={first.devices} {seeds_text}: {config.num_envs} parallel "
           f"episodes x {first.iterations} iterations (model-only warm-up: the first {config.model_warmup})")
+    print(f"[domcur-jax] {presets.start_note(first.preset_name, first.measured, jax.default_backend())}")
     mesh = sharding.make_mesh(first.devices) if first.devices > 1 else None
     init_fn, train_step = make_train(env, config, buffer_episodes=buffer_episodes(first, env), mesh=mesh)
     batch = SeedBatch.build(init_fn, train_step, is_batch)

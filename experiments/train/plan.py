@@ -43,6 +43,7 @@ class RunPlan:
     seed_group: list[int] | None = None  # the seeds it was trained with, under one vmap
     finished: bool = False  # resumed with nothing left to do: trained and evaluated
     devices: int = 1  # devices its episodes are split over (--devices; not recorded as a setting)
+    measured: dict = dataclasses.field(default_factory=dict)  # the preset's measured claims (Preset.measured)
 
 
 @dataclasses.dataclass
@@ -72,7 +73,7 @@ def new_run_plan(env_name: str, preset: Preset, train_config: TrainConfig, seed:
         env_name=env_name, preset_name=preset.name, description=preset.description, method=train_config.method,
         seed=seed, iterations=iterations or preset.iterations, eval_episodes=eval_episodes, eval_steps=eval_steps,
         checkpoint_every=checkpoint_every, out=out, resume=False, train_config=train_config,
-        env_overrides=dict(preset.env_overrides), seed_group=seed_group,
+        env_overrides=dict(preset.env_overrides), seed_group=seed_group, measured=dict(preset.measured),
     )
 
 
@@ -190,7 +191,7 @@ def _saved_run(out: Path) -> RunPlan:
         preset = scene_presets.preset_for(saved["env"], saved["preset"], saved.get("env_overrides", {}).get("scene"))
         return RunPlan(
             env_name=saved["env"], preset_name=preset.name, description=preset.description,
-            method=saved["method"], seed=int(saved["seed"]), iterations=int(saved["iterations"]),
+            measured=dict(preset.measured), method=saved["method"], seed=int(saved["seed"]), iterations=int(saved["iterations"]),
             # runs recorded before these settings were: the defaults they ran with
             eval_episodes=saved.get("eval_episodes", DEFAULTS["eval_episodes"]),
             eval_steps=saved.get("eval_steps"),
