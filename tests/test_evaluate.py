@@ -322,3 +322,11 @@ def test_end_to_end_findbox_table2_predicts_box_reach_in_each_episodes_domain(tm
             t = int(np.argmin(np.abs(obs[i, :-1] - s).sum(axis=-1)))
             np.testing.assert_allclose(obs[i, t], s, atol=1e-6)
             np.testing.assert_allclose(obs[i, t + 1], s_next, atol=1e-6)
+
+
+@pytest.mark.parametrize("size", ["cpu", "gpu"])
+def test_the_findbox_identifier_stops_on_its_validation_plateau(size):
+    """Findbox's xi identifier early-stops (a budget large enough to converge then costs no
+    overfitting), as the spots cpu evaluation's does."""
+    s = default_settings("findbox", size)
+    assert s.identifier_patience and s.eval_every <= s.identifier_steps and s.lr_decays > 0

@@ -73,11 +73,14 @@ def default_settings(env_name: str, preset: str) -> EvalSettings:
                                 identifier_steps=3000, next_state_steps=2000, batch_size=256, identifier_noise=0.02)
         return EvalSettings(episodes=64, seeds=2, episode_length=50, sequence_steps=50,
                             identifier_steps=300, next_state_steps=300, batch_size=32, identifier_noise=0.02)
+    # findbox: the identifier stops on its validation plateau (3 checks without a 0.5 % gain,
+    # after two learning-rate cuts), so a budget large enough to converge costs no overfitting.
+    stopping = dict(identifier_patience=3, eval_every=100, min_rel_improvement=0.005, lr_decays=2)
     if gpu:
         return EvalSettings(episodes=4000, seeds=3, episode_length=250, sequence_steps=250,
-                            identifier_steps=3000, next_state_steps=2000, batch_size=256)
+                            identifier_steps=3000, next_state_steps=2000, batch_size=256, **stopping)
     return EvalSettings(episodes=16, seeds=2, episode_length=250, sequence_steps=250,
-                        identifier_steps=200, next_state_steps=200, batch_size=16)
+                        identifier_steps=200, next_state_steps=200, batch_size=16, **stopping)
 
 
 def scene_settings(scene: str, preset: str, episode_length: int) -> EvalSettings:
