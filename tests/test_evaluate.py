@@ -328,5 +328,7 @@ def test_end_to_end_findbox_table2_predicts_box_reach_in_each_episodes_domain(tm
 def test_the_findbox_identifier_stops_on_its_validation_plateau(size):
     """Findbox's xi identifier early-stops (a budget large enough to converge then costs no
     overfitting), as the spots cpu evaluation's does."""
+    from experiments.evaluate.settings import default_settings
+
     s = default_settings("findbox", size)
     assert s.identifier_patience and s.eval_every <= s.identifier_steps and s.lr_decays > 0
