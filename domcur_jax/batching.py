@@ -1,8 +1,8 @@
 """How a per-environment function is applied to a batch of environments.
 
 On accelerators ``jax.vmap`` is the right tool. On the CPU, MJX physics under ``vmap``
-runs far slower than a sequential ``lax.map`` (benchmarks/HISTORY.md, "On this
-CPU: `lax.map` or `vmap`"), while cheap pure-JAX environments vectorise well. Modes:
+runs far slower than a sequential ``lax.map``, while cheap pure-JAX environments
+vectorise well. Modes:
 
 - ``vmap``: one vectorised call;
 - ``map``: ``jax.lax.map``, one environment at a time;

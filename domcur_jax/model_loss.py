@@ -110,9 +110,8 @@ def causal_loss(
     a window every such belief is scored (``num_beliefs`` is not used) and the L2
     term covers all beliefs of the episode.
 
-    A window of 1 learned information that a random walk shows only a few times per
-    episode (a spot entered once) several times faster than all past beliefs
-    (benchmarks/HISTORY.md#the-causal-window).
+    A short window scores each belief on the targets just after it, where it has the
+    most to say, so information seen only a few times per episode is learned faster.
     """
     steps = actions.shape[0]
     num_beliefs = min(num_beliefs, steps + 1)

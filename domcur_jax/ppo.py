@@ -265,7 +265,7 @@ def update(
 ) -> tuple[PPOParams, optax.OptState, dict]:
     """``config.epochs`` passes over ``batch`` in ``config.minibatches`` shuffled minibatches.
 
-    N must be divisible by ``config.minibatches`` (checked when the config is built).
+    N must be divisible by ``config.minibatches`` (``train.make_train`` checks it: N depends on the env).
     ``place`` lays out each minibatch (on several devices: split over them).
     """
     n = batch.weights.shape[0]

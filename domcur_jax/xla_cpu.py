@@ -7,8 +7,7 @@ is a ``lax.scan`` of steps) can run some 100x slower than with them off, dependi
 data: a findbox arm holding still or tracking a smooth path, not one driven by random
 actions. Pure-JAX work runs faster with them on (spots' whole train_step 1.13x), so
 the flag is set only for MJX environments, and only where no accelerator plugin of jaxlib is
-installed: the CPU flag does nothing there, and an XLA that does not know it aborts at start
-(benchmarks/HISTORY.md#mjx-on-the-cpu-fusion-emitters).
+installed: the CPU flag does nothing there, and an XLA that does not know it aborts at start.
 """
 from __future__ import annotations
 

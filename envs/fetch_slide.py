@@ -156,7 +156,7 @@ def is_finite(state: EnvState) -> jax.Array:
 @dataclasses.dataclass(frozen=True)
 class FetchSlide(Env):
     name: str = "fetchslide"
-    # On the CPU, MJX under vmap runs ~10x slower than lax.map (benchmarks/HISTORY.md#on-this-cpu-laxmap-or-vmap).
+    # On the CPU, MJX under vmap runs ~10x slower than lax.map.
     preferred_cpu_batching = "map"
     uses_mjx = True
     episode_length: int = 50

@@ -89,7 +89,7 @@ Choices where the spec is silent
 CPU performance: batch this env with ``lax.map`` on the CPU (``preferred_cpu_batching``; ``vmap``
 is over 10x slower there), and run it with XLA:CPU's fusion emitters off (``uses_mjx``: the
 command-line tools set ``domcur_jax.xla_cpu.MJX_FLAGS``), without which a rollout of smooth
-motions runs up to ~100x slower (benchmarks/HISTORY.md#mjx-on-the-cpu-fusion-emitters).
+motions runs up to ~100x slower.
 
 Helpers for plotting and analysis: ``ee_position(state)`` (tool centre point, world, m),
 ``box_position(state)``, ``box_half_size``, ``contact_forces(state)``,
@@ -131,7 +131,7 @@ REACHING_GEOMS = ROBOT_GEOMS[2:]
 @dataclasses.dataclass(frozen=True)
 class PandaFindBox(Env):
     name: str = "findbox"
-    # On the CPU, MJX under vmap runs ~10x slower than lax.map (benchmarks/HISTORY.md#on-this-cpu-laxmap-or-vmap).
+    # On the CPU, MJX under vmap runs ~10x slower than lax.map.
     preferred_cpu_batching = "map"
     uses_mjx = True
     episode_length: int = 250

@@ -20,7 +20,7 @@ from typing import Any
 # Tables of the TOML that belong to the experiment tools (training presets, evaluation sizes);
 # the environment ignores them.
 EXPERIMENT_TABLES = ("presets", "evaluate")
-# lax.map suits contact-rich MJX models on the CPU, vmap small ones (benchmarks/HISTORY.md#on-this-cpu-laxmap-or-vmap).
+# lax.map suits contact-rich MJX models on the CPU, vmap small ones.
 CPU_BATCHING = ("map", "vmap", "map_vmap")
 
 

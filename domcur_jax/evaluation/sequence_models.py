@@ -35,7 +35,7 @@ Shared choices:
   input noise) is computed, and the parameters with the lowest such loss are returned
   (``Validation.best_step``: the update count kept). Without it a model trained long on data
   that carry little information about its target fits noise and can end worse than always
-  answering the mean xi (benchmarks/HISTORY.md, "The paper's evaluation on findbox"). The
+  answering the mean xi. The
   normalisation statistics use all the given episodes. ``keep_best=False`` returns the last
   update's parameters of the same run (to compare); ``validation_fraction=0`` trains on every
   episode and returns the last update's parameters. With ``patience`` set, training stops
