@@ -203,3 +203,30 @@ def test_truncated_newest_checkpoint_falls_back_to_the_previous(tmp_path, capsys
     assert (out_dir / "checkpoints.unreadable" / "3").is_dir()  # set aside, not deleted
     assert (out_dir / "summary.iteration3.json").is_file()  # the 3-iteration results are kept
     assert json.loads((out_dir / "summary.json").read_text())["iterations"] == 4
+
+
+def test_sigterm_stops_like_sigint(tmp_path, capsys, monkeypatch):
+    """What a cluster sends before taking the machine back: the same stop as Ctrl-C (checkpoint
+    at the current iteration, the resume hint, 130); sent in-process once iteration 2 is logged.
+    The bitwise resume after a stop is test_sigint_checkpoints_hints_and_resumes_bitwise's."""
+    from domcur_jax import checkpoint
+    from experiments.train.files import RunFiles
+
+    record = RunFiles.record
+
+    def record_then_sigterm(self, iteration, raw, segment_s):
+        record(self, iteration, raw, segment_s)
+        if iteration == 2:
+            # Unhandled, SIGTERM would end pytest itself: fail the run instead.
+            assert signal.getsignal(signal.SIGTERM) not in (signal.SIG_DFL, signal.SIG_IGN), "SIGTERM is not handled"
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.5)  # the main thread's handler runs while this worker waits
+
+    monkeypatch.setattr(RunFiles, "record", record_then_sigterm)
+    out_dir = tmp_path / "run"
+    code, _, err = call(TINY + ["--iterations", "5", "--out", out_dir], capsys)
+    assert code == 130, err
+    assert "SIGTERM: stopping after the current iteration" in err and "Traceback" not in err
+    assert f"stopped at iteration 2 of 5; continue with: python -m experiments.run --resume {out_dir}" in err
+    assert iterations(out_dir) == [1, 2]
+    assert checkpoint.latest_step(out_dir / "checkpoints") == 2 and not (out_dir / "summary.json").exists()
