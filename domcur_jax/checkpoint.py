@@ -37,14 +37,68 @@ def _manager(directory: Path) -> ocp.CheckpointManager:
     )
 
 
-def save(directory: str | Path, ts: Any) -> int:
-    """Save ``ts`` under its iteration number; returns that number."""
+TMP_SUFFIX = ".orbax-checkpoint-tmp"
+
+
+def remove_partial(directory: str | Path) -> list[Path]:
+    """Remove the half-written checkpoints (``*.orbax-checkpoint-tmp``) under ``directory``
+    that a failed or killed save left; returns them."""
+    path = Path(directory)
+    partial = sorted(path.glob(f"*{TMP_SUFFIX}*")) if path.is_dir() else []
+    for p in partial:
+        shutil.rmtree(p, ignore_errors=True)
+    return partial
+
+
+def os_error(error: BaseException) -> OSError | None:
+    """The OSError (disk full, quota, permissions) behind ``error``, if one is in its chain."""
+    seen: set[int] = set()
+    while error is not None and id(error) not in seen:
+        if isinstance(error, OSError):
+            return error
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return None
+
+
+@contextlib.contextmanager
+def _absl_errors_to(log: Path | None) -> Iterator[None]:
+    """Orbax logs each failure of its background threads with a traceback through absl:
+    with ``log``, those records go to that file (opened only if one comes), not stderr."""
+    if log is None:
+        yield
+        return
+    absl_logger = logging.getLogger("absl")
+    handler = logging.FileHandler(log, delay=True)
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    propagate = absl_logger.propagate
+    absl_logger.addHandler(handler)
+    absl_logger.propagate = False
+    try:
+        yield
+    finally:
+        absl_logger.propagate = propagate
+        absl_logger.removeHandler(handler)
+        try:
+            handler.close()
+        except OSError:  # the log's own flush on a full disk
+            pass
+
+
+def save(directory: str | Path, ts: Any, log: Path | None = None) -> int:
+    """Save ``ts`` under its iteration number; returns that number. A save that fails
+    leaves no half-written step behind (the earlier steps stay) and raises; ``log``
+    receives orbax's own error reports instead of stderr."""
     step = int(jax.device_get(ts.iteration))
-    with _manager(Path(directory)) as manager:
-        if step in manager.all_steps():  # already saved (e.g. periodic save at the last step)
-            return step
-        manager.save(step, args=ocp.args.StandardSave(ts), force=True)
-        manager.wait_until_finished()
+    try:
+        with _absl_errors_to(log), _manager(Path(directory)) as manager:
+            if step in manager.all_steps():  # already saved (e.g. periodic save at the last step)
+                return step
+            manager.save(step, args=ocp.args.StandardSave(ts), force=True)
+            manager.wait_until_finished()
+    except BaseException:
+        remove_partial(directory)
+        raise
     return step
 
 
@@ -57,9 +111,9 @@ def lean(ts: Any) -> Any:
     ))
 
 
-def save_policy(directory: str | Path, ts: Any) -> int:
+def save_policy(directory: str | Path, ts: Any, log: Path | None = None) -> int:
     """Save ``lean(ts)`` under its iteration number; returns that number."""
-    return save(directory, lean(ts))
+    return save(directory, lean(ts), log)
 
 
 def trained_state_dir(run_dir: str | Path) -> Path | None:

@@ -1,7 +1,9 @@
 """What every command-line tool here shares: bad input is one ``error:`` line on stderr and
 exit code 2, decided before anything is written (the argparse types ``positive_int`` and
 ``non_negative_int``, the ``new_output_dir`` check); a long run asked to stop (SIGINT,
-SIGTERM) finishes its current step, saves, says how to continue and exits with 130."""
+SIGTERM) finishes its current step, saves, says how to continue and exits with 130; a run
+whose files cannot be written (disk full, quota, permissions) says so in one line and exits
+with 74."""
 from __future__ import annotations
 
 import argparse
@@ -17,6 +19,7 @@ from typing import Any, Callable, NoReturn
 
 USAGE_ERROR = 2
 INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a Ctrl-C'd command
+WRITE_FAILED = 74  # EX_IOERR of sysexits.h: an output file could not be written
 
 
 class UsageError(Exception):
@@ -25,6 +28,11 @@ class UsageError(Exception):
 
 class Stopped(Exception):
     """A run stopped on request with its state saved; the message says how to continue."""
+
+
+class WriteFailed(Exception):
+    """A run stopped because a file could not be written; the one-line message says which,
+    where, why and how to continue."""
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -213,7 +221,8 @@ def run_main(
     """Parse, plan (``UsageError`` -> exit 2), execute (``execute_errors`` -> exit 2).
 
     ``interruptible``: ``execute(plan, stop=StopRequest)`` runs under ``StopRequest.run``;
-    when it raises ``Stopped`` its message goes to stderr and the exit code is 130."""
+    when it raises ``Stopped`` its message goes to stderr and the exit code is 130;
+    ``WriteFailed`` is one ``error:`` line and exit code 74."""
     args = parser.parse_args(argv)
     try:
         prepare_backend(named_env(args), asks_deterministic(args))
@@ -233,4 +242,7 @@ def run_main(
     except Stopped as stopped:
         print(f"[domcur-jax] {stopped}", file=sys.stderr)
         return INTERRUPTED
+    except WriteFailed as failed:
+        print(f"error: {one_line(failed)}", file=sys.stderr, flush=True)
+        return WRITE_FAILED
     return 0

@@ -2,14 +2,55 @@
 checkpoints, the policy export), and reading or setting aside what an earlier segment wrote."""
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
+import traceback
 from pathlib import Path
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING, Iterator, Sequence
 
 from experiments.train.plan import RunPlan
 
 if TYPE_CHECKING:
     from domcur_jax.train import TrainState
+
+
+ERROR_LOG = "write_error.log"  # in the run directory: the full traceback of a failed write
+
+
+class FailedWrite(Exception):
+    """``what`` (words) could not be written to ``path``: ``error``, the OSError behind it."""
+
+    def __init__(self, what: str, path: Path, error: OSError):
+        self.what, self.path, self.error = what, path, error
+        super().__init__(f"could not write {what} {path}: {reason(error)}")
+
+
+def reason(error: OSError) -> str:
+    """The OS's words for ``error`` and its errno name, e.g. 'No space left on device (ENOSPC)'."""
+    name = errno.errorcode.get(error.errno or 0)
+    text = error.strerror or str(error) or type(error).__name__
+    return f"{text} ({name})" if name else text
+
+
+@contextlib.contextmanager
+def writing(what: str, path: Path, log: Path) -> Iterator[None]:
+    """Turn an OSError behind a write into ``FailedWrite``; its traceback goes to ``log``
+    (if even that can be written)."""
+    from domcur_jax.checkpoint import os_error
+
+    try:
+        yield
+    except Exception as error:
+        cause = os_error(error)
+        if cause is None:
+            raise
+        try:
+            with open(log, "a") as f:
+                f.write(f"could not write {what} {path}:\n{traceback.format_exc()}\n")
+        except OSError:
+            pass
+        raise FailedWrite(what, path, cause) from error
 
 
 def write_atomically(path: Path, text: str) -> None:
@@ -97,6 +138,10 @@ class RunFiles:
             self.writer = SummaryWriter(str(plan.out / "tb"), purge_step=start + 1 if plan.resume else None)
 
     @property
+    def error_log(self) -> Path:
+        return self.plan.out / ERROR_LOG
+
+    @property
     def checkpoints(self) -> Path:
         return self.plan.out / "checkpoints"
 
@@ -109,10 +154,12 @@ class RunFiles:
         self.metrics = metrics
         if not self.primary:
             return
-        self.log.write(json.dumps(metrics) + "\n")
-        self.log.flush()
-        for key, value in metrics.items():
-            self.writer.add_scalar(f"train/{key}", value, iteration)
+        with writing("the metrics line", self.plan.out / "metrics.jsonl", self.error_log):
+            self.log.write(json.dumps(metrics) + "\n")
+            self.log.flush()
+        with writing("the TensorBoard events", self.plan.out / "tb", self.error_log):
+            for key, value in metrics.items():
+                self.writer.add_scalar(f"train/{key}", value, iteration)
 
     def periodic_checkpoint(self, ts: TrainState, iteration: int) -> None:
         every = self.plan.checkpoint_every
@@ -123,16 +170,21 @@ class RunFiles:
         from domcur_jax import checkpoint
 
         if self.plan.checkpoint_every:
-            checkpoint.save(self.checkpoints, ts)
+            step = int(ts.iteration)
+            with writing("the checkpoint", self.checkpoints / str(step), self.error_log):
+                checkpoint.save(self.checkpoints, ts, self.error_log)
         if self.writer is not None:
-            self.writer.flush()
+            with writing("the TensorBoard events", self.plan.out / "tb", self.error_log):
+                self.writer.flush()
 
     def finish(self, ts: TrainState) -> None:
         """The final full checkpoint (unless --checkpoint-every 0) and the policy export."""
         from domcur_jax import checkpoint
 
         self.save(ts)
-        checkpoint.save_policy(self.plan.out / "policy", ts)
+        policy = self.plan.out / "policy"
+        with writing("the policy export", policy / str(int(ts.iteration)), self.error_log):
+            checkpoint.save_policy(policy, ts, self.error_log)
         self.close()
 
     def close(self) -> None:

@@ -9,9 +9,9 @@ import time
 from typing import TYPE_CHECKING, Callable
 
 from domcur_jax.distributed import is_primary
-from experiments.cli import StopRequest, Stopped, UsageError
+from experiments.cli import StopRequest, Stopped, UsageError, WriteFailed
 from experiments.run_dir import SEEDS_FILE
-from experiments.train.files import RunFiles, keep_earlier_results
+from experiments.train.files import ERROR_LOG, FailedWrite, RunFiles, keep_earlier_results, writing
 from experiments.train.plan import RunPlan, SeedGroupPlan, runs_of
 from experiments.train.seeds import SeedBatch, seed_keys
 from experiments.train.start import WarmStart, buffer_episodes, start_state
@@ -26,6 +26,19 @@ def _stop_message(plan: RunPlan | SeedGroupPlan, iteration: int, iterations: int
         return (f"stopped at iteration {iteration} of {iterations}; the run keeps no full checkpoints "
                 f"(--checkpoint-every 0), so it cannot be continued")
     return f"stopped at iteration {iteration} of {iterations}; continue with: python -m experiments.run --resume {plan.out}"
+
+
+def _write_failed_message(plan: RunPlan | SeedGroupPlan, failed: FailedWrite) -> str:
+    """One line: what could not be written, where, why, what was kept and how to go on."""
+    from domcur_jax import checkpoint
+
+    runs = runs_of(plan)
+    run = next((r for r in runs if r.out == failed.path or r.out in failed.path.parents), runs[0])
+    step, log = checkpoint.latest_step(run.out / "checkpoints"), run.out / ERROR_LOG
+    if step is None:
+        return f"{failed}; no full checkpoint was kept, so the run cannot be continued (traceback: {log})"
+    return (f"{failed}; the last complete checkpoint is {run.out / 'checkpoints' / str(step)}; once there is room, "
+            f"continue with: python -m experiments.run --resume {plan.out} (traceback: {log})")
 
 
 def _train(batch: SeedBatch, ts: TrainState, files: list[RunFiles], start: int, iterations: int,
@@ -80,10 +93,22 @@ def execute(plan: RunPlan | SeedGroupPlan, warm_start: WarmStart | None = None,
     """Train, checkpoint, evaluate; returns the summary (also written to summary.json; for
     several seeds the aggregate, in the parent directory).
 
+    A file that cannot be written (disk full, quota, permissions) raises ``WriteFailed``
+    with one line saying what, where, why, the last complete checkpoint and the resume
+    command (the traceback goes to the run directory's write_error.log).
+
     ``warm_start`` replaces the fresh initial state (one new run only); ``on_state(ts)``
     sees the state after every train_step (it is donated to the next one: copy what you
     keep). When ``stop.requested`` turns true (experiments.cli.StopRequest) the run
     checkpoints after the current iteration and raises ``Stopped``."""
+    try:
+        return _execute(plan, warm_start, on_state, stop)
+    except FailedWrite as failed:
+        raise WriteFailed(_write_failed_message(plan, failed)) from failed
+
+
+def _execute(plan: RunPlan | SeedGroupPlan, warm_start: WarmStart | None,
+             on_state: Callable[[TrainState], None] | None, stop: StopRequest | None) -> dict:
     import jax
 
     import envs
@@ -142,8 +167,10 @@ def execute(plan: RunPlan | SeedGroupPlan, warm_start: WarmStart | None = None,
     collect = evaluation_collect(eval_env, config, first.eval_episodes, out_shardings=whole)
     random_collect = evaluation_collect(eval_env, dataclasses.replace(config, method="random"), first.eval_episodes,
                                         out_shardings=whole)
-    summaries = [summarise(r, eval_env, collect, s, f, f.wall_offset + segment_s, random_collect)
-                 for r, s, f in zip(runs, states, files)]
+    summaries = []
+    for r, s, f in zip(runs, states, files):
+        with writing("the summary and figures", r.out, f.error_log):
+            summaries.append(summarise(r, eval_env, collect, s, f, f.wall_offset + segment_s, random_collect))
     for summary in summaries:
         print(json.dumps({k: v for k, v in summary.items() if k != "final_metrics"}, indent=2))
         if "warning" in summary:

@@ -60,6 +60,9 @@ def _restore(plan: RunPlan, fresh: TrainState) -> TrainState:
     from domcur_jax import checkpoint
 
     directory = plan.out / "checkpoints"
+    if is_primary():
+        for partial in checkpoint.remove_partial(directory):  # left by a failed or killed save
+            print(f"[domcur-jax] removed the half-written checkpoint {partial}")
     restored = checkpoint.restore_intact(directory, fresh)
     for step, why in restored.skipped:
         if not is_primary():  # one process moves it
