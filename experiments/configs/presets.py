@@ -141,8 +141,9 @@ def _findbox(name: str) -> Preset:
                         "scale needs a GPU)",
             env_overrides=FINDBOX_START,
             measured={
-                "cpu": "the box touched in 93 % of evaluation episodes against random actions' 10 %, "
-                       "seed 0 (2 cores, 2026-12-18)",
+                "cpu": "the box touched in 68 % of evaluation episodes against random actions' 10 %, "
+                       "seed 0 (2 cores, 2026-12-22; 93 % on 2026-12-18, before a change of float "
+                       "rounding only: the figure spreads widely over seeds)",
                 "gpu": "the box touched in 80 / 55 / 60 / 35 % of evaluation episodes, seeds 0-3 "
                        "(NVIDIA H200, 2026-12-22)",
             },
