@@ -32,7 +32,6 @@ from experiments import collectors as registry
 from experiments.evaluate.seed import collector_key, split_episodes
 from experiments.evaluate.settings import PREDICTION_AFTER, default_settings
 from experiments.evaluate.tables import spread
-from experiments.run_dir import load_policies
 
 FLOORS = {"floor": True, "context_floor": False}  # prefix -> the predictor reads the target's alpha
 
@@ -95,7 +94,7 @@ def main(argv: list[str] | None = None) -> None:
     settings = default_settings("spots", "cpu")
     episodes = args.episodes or settings.episodes
     env = envs.make("spots", episode_length=settings.episode_length)
-    policies = load_policies(args.runs, "spots")
+    policies = registry.load_policies(args.runs, "spots")
     names = [n for n in registry.names("spots") if args.collectors is None or n in args.collectors]
     missing = [n for n in names if registry.REGISTRY["spots"][n].policy not in (None, *policies)]
     if missing:

@@ -43,7 +43,6 @@ from experiments import collectors as registry
 from experiments import plots
 from experiments.evaluate.seed import collector_key, split_episodes
 from experiments.evaluate.settings import default_settings
-from experiments.run_dir import load_policies
 
 OWN_CONTEXT_FROM = 25  # the own-context model's test transitions start after this many observed
 
@@ -74,7 +73,7 @@ def main(argv: list[str] | None = None) -> None:
     settings = default_settings("spots", "cpu")
     episodes = args.episodes or settings.episodes
     env = envs.make("spots", episode_length=settings.episode_length)
-    policies = load_policies(args.runs, "spots")
+    policies = registry.load_policies(args.runs, "spots")
     sources = registry.Sources(policies=policies, random_action_std=1.0)
     names = [n for n in registry.names("spots") if n in args.collectors]
     if not args.no_own and "uniform" not in names:

@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from experiments.run_dir import TrainedRun
+from domcur_jax.evaluation import collectors as C
+from experiments.run_dir import TrainedRun, load_policy, read_run
 
 # The learned collectors, in the order they are trained (curiosity reuses domain curiosity's warm-up).
 POLICY_METHODS = ("domain_curiosity", "curiosity", "task")
@@ -37,8 +39,6 @@ class CollectorEntry:
 
 def _policy(method: str, label: str) -> CollectorEntry:
     def build(sources: Sources) -> Collect:
-        from domcur_jax.evaluation import collectors as C
-
         run = sources.policies[method]
         return lambda env, n, key: C.collect_policy(env, run.config, run.ts, n, key, return_info=True)
 
@@ -49,8 +49,6 @@ def _random(label: str, sigma: float | None = None) -> CollectorEntry:
     """Gaussian actions of std ``sigma`` (None: the preset's ``random_action_std``)."""
 
     def build(sources: Sources) -> Collect:
-        from domcur_jax.evaluation import collectors as C
-
         std = sources.random_action_std if sigma is None else sigma
         return lambda env, n, key: C.collect_random(env, std, n, key, return_info=True)
 
@@ -120,6 +118,15 @@ def policy_methods(env_name: str) -> tuple[str, ...]:
     """The learned collectors of ``env_name``, in training order."""
     used = {entry.policy for entry in REGISTRY[env_name].values()}
     return tuple(m for m in POLICY_METHODS if m in used)
+
+
+def load_policies(paths, env_name: str) -> dict[str, TrainedRun]:
+    """method -> restored ``TrainedRun`` of each ``experiments.run`` directory in ``paths``."""
+    policies = {}
+    for raw in paths:
+        run = read_run(Path(raw), env_name, {}, policy_methods(env_name))
+        policies[run.method] = load_policy(run, env_name, {})
+    return policies
 
 
 def rows(env_name: str) -> tuple[tuple[str, str], ...]:

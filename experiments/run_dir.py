@@ -116,14 +116,3 @@ def load_policy(run: TrainedRun, env_name: str, env_overrides: dict) -> TrainedR
     run.ts = checkpoint.restore(ckpt_dir, init_fn(jax.random.PRNGKey(0)))
     return run
 
-
-def load_policies(paths, env_name: str) -> dict:
-    """method -> restored ``TrainedRun`` of each ``experiments.run`` directory in ``paths``."""
-    from experiments import collectors as registry
-
-    policies = {}
-    for raw in paths:
-        run = read_run(Path(raw), env_name, {}, registry.policy_methods(env_name))
-        policies[run.method] = load_policy(run, env_name, {})
-    return policies
-

@@ -7,6 +7,12 @@ import json
 import time
 from typing import Any
 
+import jax
+import numpy as np
+from tqdm import tqdm
+
+import envs
+from domcur_jax import compilation_cache
 from experiments import collectors as registry
 from experiments.evaluate import tables
 from experiments.evaluate.plan import EvalPlan
@@ -17,12 +23,6 @@ from experiments.evaluate.settings import PAPER_ENV_NAMES, TRAIN_FRACTION, Proto
 
 def execute(plan: EvalPlan) -> dict:
     """Train the missing policies, evaluate every seed, then write the tables, figures and results.json."""
-    import jax
-    from tqdm import tqdm
-
-    import envs
-    from domcur_jax import compilation_cache
-
     compilation_cache.enable()
     s = plan.settings
     print(f"[domcur-jax] evaluate env={plan.env_name} preset={plan.preset_name} seeds={s.seeds} "
@@ -56,8 +56,6 @@ def execute(plan: EvalPlan) -> dict:
 
 
 def _curve_stats(curves) -> tuple[Any, Any]:
-    import numpy as np
-
     c = np.asarray(curves, np.float64)
     return c.mean(axis=0), (c.std(axis=0, ddof=1) if c.shape[0] > 1 else np.zeros(c.shape[1]))
 
@@ -65,10 +63,7 @@ def _curve_stats(curves) -> tuple[Any, Any]:
 def write_outputs(plan: EvalPlan, protocol: Protocol, labels: dict[str, str], per: dict[str, dict[str, list]],
                   timings: dict[str, float], t_start: float) -> dict:
     """Tables I/II (and the Bayes table), the figures and results.json; returns the results."""
-    import jax
-    import numpy as np
-
-    from experiments import plots
+    from experiments import plots  # matplotlib, only when the figures are written
 
     s, names, reference = plan.settings, plan.collectors, protocol.reference
     xi_after, pred_after = protocol.xi_after, protocol.pred_after

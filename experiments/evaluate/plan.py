@@ -9,8 +9,11 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import envs
+from domcur_jax.checkpoint import CheckpointError
 from experiments import collectors as registry
 from experiments.cli import UsageError, new_output_dir
+from experiments.configs import scene as scene_presets
 from experiments.evaluate.policies import LearnedCollector, planned, training_plan
 from experiments.evaluate.settings import (TRAIN_FRACTION, XI_ERROR_AFTER, EvalSettings, default_settings,
                                            scene_settings)
@@ -37,11 +40,7 @@ class EvalPlan:
 
 
 def _settings(args: argparse.Namespace, env_name: str, preset: Preset) -> EvalSettings:
-    from experiments.configs import scene as scene_presets
-
     if env_name == scene_presets.SCENE_ENV:
-        import envs
-
         scene_length = envs.make(env_name, **preset.env_overrides).episode_length
         base = scene_settings(args.scene, preset.size, scene_length)
     else:
@@ -102,8 +101,6 @@ def _new_out(given: str | None, env_name: str, preset_name: str) -> Path:
 def _policies(args: argparse.Namespace, env_name: str, preset: Preset, collectors: list[str], out: Path,
               env_overrides: dict, notes: list[str]) -> dict[str, LearnedCollector]:
     """The learned collectors: from --runs (checked and restored), the others planned for training here."""
-    from domcur_jax.checkpoint import CheckpointError
-
     needed = [m for m in registry.policy_methods(env_name) if m in collectors]
     policies: dict[str, LearnedCollector] = {}
     for raw in args.runs or []:
@@ -133,9 +130,6 @@ def _policies(args: argparse.Namespace, env_name: str, preset: Preset, collector
 
 def plan_from_args(args: argparse.Namespace) -> EvalPlan:
     """Validate everything, check and restore --runs; raises UsageError and writes nothing."""
-    import envs
-    from experiments.configs import scene as scene_presets
-
     if not args.env:
         raise UsageError(f"--env is required; allowed: {', '.join(sorted(registry.REGISTRY))}")
     env_name = args.env

@@ -11,6 +11,9 @@ import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING, Iterable
 
+import jax
+import numpy as np
+
 from experiments.cli import UsageError
 from experiments.run_dir import TrainedRun, load_policy
 from experiments.train.loop import execute
@@ -65,9 +68,6 @@ def _shares_warmup(first: RunPlan, second: RunPlan) -> bool:
 def train_policies(policies: Iterable[LearnedCollector], env_name: str, env_overrides: dict) -> None:
     """Train (in order) and restore the policies trained here; a later one continues from an
     earlier one's model-only warm-up where ``_shares_warmup`` allows."""
-    import jax
-    import numpy as np
-
     done: dict[str, RunPlan] = {}
     warmups: dict[str, WarmStart] = {}
     for policy in policies:

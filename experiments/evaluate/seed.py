@@ -11,6 +11,15 @@ import time
 from pathlib import Path
 from typing import Any, Mapping
 
+import jax
+import numpy as np
+
+from domcur_jax import batching
+from domcur_jax.evaluation import bayes_spots, spots_table2, table2
+from domcur_jax.evaluation import context_prediction as cp
+from domcur_jax.evaluation import sequence_models as sm
+from domcur_jax.evaluation.collectors import IndependentTransitions, default_batch_size, rollout_view, truncate
+from domcur_jax.evaluation.dataset import split
 from experiments.collectors import POLICY_METHODS, Collect, Sources
 from experiments.evaluate.settings import TRAIN_FRACTION, Protocol
 
@@ -37,18 +46,11 @@ def tasks_per_seed(protocol: Protocol) -> int:
 
 def collector_key(seed: int, index: int):
     """The key of the ``index``-th collector's episodes at ``seed`` (its place in the table order)."""
-    import jax
-
     return jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), 7), index)
 
 
 def split_episodes(seed: int, index: int, data, sequence_steps: int):
     """(train, held) of the ``index``-th collector's episodes at ``seed``, each cut to ``sequence_steps``."""
-    import jax
-
-    from domcur_jax.evaluation.collectors import truncate
-    from domcur_jax.evaluation.dataset import split
-
     key = jax.random.fold_in(jax.random.PRNGKey(seed), 1000 + index)
     return split(truncate(data, sequence_steps), TRAIN_FRACTION, key)
 
@@ -56,11 +58,6 @@ def split_episodes(seed: int, index: int, data, sequence_steps: int):
 def bayes_log_likelihoods(env: Any, data, ns, chunk: int = 512):
     """(N, len(ns)) log p(xi_true | first n transitions) (``bayes_spots``), in chunks of episodes
     (bounded memory); IndependentTransitions: n transitions are their 2n observations."""
-    import numpy as np
-
-    from domcur_jax.evaluation import bayes_spots
-    from domcur_jax.evaluation.collectors import IndependentTransitions
-
     if isinstance(data, IndependentTransitions):
         obs, counts = data.observations(), [2 * n - 1 for n in ns]  # obs[0 .. 2n-1]
     else:
@@ -77,8 +74,7 @@ def bayes_log_likelihoods(env: Any, data, ns, chunk: int = 512):
 
 def trajectory_figure(env_name: str, env: Any, label: str, data, info, path: Path) -> None:
     """The first episodes (or 300 independent transitions) of one collector."""
-    from domcur_jax.evaluation.collectors import IndependentTransitions, rollout_view
-    from experiments import plots
+    from experiments import plots  # matplotlib, only when figures are asked for
 
     count = min(5, data.num_episodes)
     if isinstance(data, IndependentTransitions):
@@ -101,16 +97,12 @@ def trajectory_figure(env_name: str, env: Any, label: str, data, info, path: Pat
 
 def validation_curve(validation) -> dict[str, list]:
     """A model's validation checks as JSON lists: updates done and the loss at each."""
-    import numpy as np
-
     return {"steps": [int(x) for x in np.asarray(validation.steps)],
             "losses": [float(x) for x in np.asarray(validation.losses)]}
 
 
 def model_configs(s, seed: int):
     """(IdentifierConfig, NextStateConfig) of one seed's evaluators from the ``EvalSettings``."""
-    from domcur_jax.evaluation import sequence_models as sm
-
     stopping = dict(eval_every=s.eval_every, min_rel_improvement=s.min_rel_improvement, lr_decays=s.lr_decays,
                     lr_decay_factor=s.lr_decay_factor)
     identifier = sm.IdentifierConfig(steps=s.identifier_steps, batch_size=s.identifier_batch_size or s.batch_size,
@@ -124,8 +116,6 @@ def model_configs(s, seed: int):
 
 def context_config(config):
     """The ``ContextPredictionConfig`` with every field of a ``NextStateConfig``."""
-    from domcur_jax.evaluation import context_prediction as cp
-
     return cp.ContextPredictionConfig(**{f.name: getattr(config, f.name) for f in dataclasses.fields(config)})
 
 
@@ -134,10 +124,6 @@ def reference_in_domains(reference: str, env: Any, sources: Sources, episodes: i
     drawn in given domains (spots' Uniform; findbox's reach into the box; a trained policy;
     random). Episodic references run in chunks of the size a collector of ``episodes``
     episodes uses, so each reuses one compiled rollout for every split, collector and seed."""
-    from domcur_jax import batching
-    from domcur_jax.evaluation import spots_table2, table2
-    from domcur_jax.evaluation.collectors import default_batch_size
-
     if reference == "uniform":
         return spots_table2.uniform_reference(env)
     if reference in POLICY_METHODS:
@@ -163,7 +149,6 @@ TABLE2_KEYS = {"error_after": "next_state_error_after", "error_vs_n": "next_stat
 def table2_record(protocol: Protocol, env: Any, reference, train, held, config, seed: int) -> dict[str, Any]:
     """Table II's metrics of one collector (``domcur_jax.evaluation.table2``; spots adds the
     regions and the Bayes floor, ``spots_table2``)."""
-    from domcur_jax.evaluation import spots_table2, table2
 
     settings = table2.Table2Settings(after=protocol.pred_after)
     breakdown = spots_table2.breakdown(env, settings) if protocol.env_name == "spots" else None
@@ -178,10 +163,6 @@ def evaluate_seed(seed: int, protocol: Protocol, env: Any, collect: Mapping[str,
     """Seed ``seed`` of the evaluation; ``reference`` is Table II's ``table2.Reference``
     (``reference_in_domains``), ``bar`` a tqdm bar advanced once per task, ``figures`` (if
     given) receives each collector's trajectory figure."""
-    import numpy as np
-
-    from domcur_jax.evaluation import sequence_models as sm
-
     s = protocol.settings
     seconds = dict.fromkeys(PHASES, 0.0)
     per: dict[str, dict[str, Any]] = {name: {} for name in protocol.collectors}
