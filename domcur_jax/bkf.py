@@ -29,7 +29,7 @@ scored on target transitions they share nothing with (``ModelConfig.context`` sa
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -46,15 +46,30 @@ MODEL_TARGETS = ("delta", "residual")
 Nominal = Callable[[jax.Array, jax.Array], jax.Array]  # (obs, action) -> nominal next obs
 
 
+def check_one_of(name: str, value: Any, allowed: Sequence[str]) -> None:
+    """ValueError (one line, naming the setting) unless ``value`` is one of ``allowed``."""
+    if value not in allowed:
+        raise ValueError(f"unknown {name} {value!r}; allowed: {', '.join(allowed)}")
+
+
+def check_positive_ints(values: dict[str, Any], optional: bool = False) -> None:
+    """ValueError naming the first setting that is not a positive int (``optional``: or None)."""
+    for name, value in values.items():
+        if optional and value is None:
+            continue
+        if not isinstance(value, int) or value <= 0:
+            raise ValueError(f"{name} must be a positive integer{' or None' if optional else ''}, got {value!r}")
+
+
 @dataclasses.dataclass(frozen=True)
 class ModelConfig:
     """The BKF's size, its prediction head, and how Eq. 6 trains it."""
 
     latent_size: int = 8
     hidden: tuple[int, ...] = (128, 128)
-    min_noise: float = 1e-3
+    min_noise: float = 1e-3  # floor of the measurement variance r_t
     init_noise: float = 1.0  # measurement variance r of the untrained measurement network
-    process_noise: float = 0.0
+    process_noise: float = 0.0  # q added to P after each update (0: static latent)
     learn_prior: bool = True  # learn the prior belief (mu_0, P_0); False fixes it at (0, 1)
     prediction: str = "affine"  # prediction head: one of heads.PREDICTION_HEADS
     # What the model predicts: "delta" (s' - s) or "residual" (s' - Env.nominal_next_obs(s, a)).
@@ -76,6 +91,15 @@ class ModelConfig:
     # With context "causal": score each target only with its causal_window most recent
     # beliefs (1: the one-step-ahead filtering loss); None: all of them (model_loss.causal_loss).
     causal_window: int | None = None
+
+    def __post_init__(self) -> None:
+        check_one_of("model.context", self.context, MODEL_CONTEXTS)
+        check_one_of("model.target", self.target, MODEL_TARGETS)
+        check_one_of("model.prediction", self.prediction, heads.PREDICTION_HEADS)
+        check_positive_ints({"model.latent_size": self.latent_size, "model.batch_pairs": self.batch_pairs,
+                             "model.num_beliefs": self.num_beliefs, "model.num_targets": self.num_targets})
+        check_positive_ints({"model.causal_window": self.causal_window,
+                             "model.max_steps_per_pass": self.max_steps_per_pass}, optional=True)
 
 
 @struct.dataclass
@@ -103,45 +127,38 @@ class ModelParams:
 
 @dataclasses.dataclass(frozen=True)
 class BKF:
+    """The model of one env's sizes: its architecture and noise settings are ``config``'s
+    (``latent_size``, ``hidden``, ``min_noise``, ``init_noise``, ``process_noise``,
+    ``learn_prior``, ``prediction``, ``target``)."""
+
     obs_size: int
     action_size: int
-    latent_size: int = 8
-    hidden: Sequence[int] = (128, 128)
-    min_noise: float = 1e-3  # floor of the measurement variance r_t
-    init_noise: float = 1.0  # r_t of the untrained network
-    process_noise: float = 0.0  # q added to P after each update (0: static latent)
-    learn_prior: bool = True  # learn (mu_0, P_0); otherwise fixed at (0, 1)
-    prediction: str = "affine"  # the prediction head: one of heads.PREDICTION_HEADS
-    # The target is s' - nominal(s, a) (one unbatched transition); None: s' - s.
+    config: ModelConfig = ModelConfig()
+    # The target is s' - nominal(s, a) (one unbatched transition); needed for, and used only
+    # with, ``config.target == "residual"``.
     nominal: Nominal | None = None
 
     def __post_init__(self) -> None:
-        self.head  # noqa: B018 - an unknown prediction head fails here, not at first use
+        if self.config.target == "residual" and self.nominal is None:
+            raise ValueError("model.target 'residual' needs the environment's nominal_next_obs")
+        if self.config.target != "residual" and self.nominal is not None:
+            raise ValueError(f"a nominal is used only with model.target 'residual', not {self.config.target!r}")
 
     @classmethod
     def from_config(
         cls, obs_size: int, action_size: int, config: ModelConfig, nominal: Nominal | None = None
     ) -> "BKF":
-        """The BKF of ``config``; ``nominal`` (the env's ``nominal_next_obs``) is used, and
-        needed, only for ``config.target == "residual"``."""
-        if config.target not in MODEL_TARGETS:
-            raise ValueError(f"unknown model.target {config.target!r}; allowed: {', '.join(MODEL_TARGETS)}")
-        if config.target == "residual" and nominal is None:
-            raise ValueError("model.target 'residual' needs the environment's nominal_next_obs")
-        return cls(
-            obs_size, action_size, latent_size=config.latent_size, hidden=tuple(config.hidden),
-            min_noise=config.min_noise, init_noise=config.init_noise,
-            process_noise=config.process_noise, learn_prior=config.learn_prior,
-            prediction=config.prediction, nominal=nominal if config.target == "residual" else None,
-        )
+        """The BKF of ``config``; ``nominal`` (the env's ``nominal_next_obs``) is kept only for
+        ``config.target == "residual"``."""
+        return cls(obs_size, action_size, config, nominal if config.target == "residual" else None)
 
     @property
     def _measure_net(self) -> MLP:
-        return MLP(tuple(self.hidden), 2 * self.latent_size)
+        return MLP(tuple(self.config.hidden), 2 * self.config.latent_size)
 
     @property
     def head(self) -> heads.AffineHead | heads.MLPHead:
-        return heads.make_head(self.prediction, self.obs_size, self.latent_size, self.hidden)
+        return heads.make_head(self.config.prediction, self.obs_size, self.config.latent_size, self.config.hidden)
 
     # --- parameters -----------------------------------------------------------------
     def init_params(self, key: jax.Array) -> ModelParams:
@@ -151,8 +168,8 @@ class BKF:
         nets = {
             "measure": self._measure_net.init(k_measure, jnp.concatenate([s, a, s])),
             "predict": self.head.init(k_predict, self.obs_size + self.action_size),
-            "prior_mean": jnp.zeros(self.latent_size),
-            "prior_log_var": jnp.zeros(self.latent_size),
+            "prior_mean": jnp.zeros(self.config.latent_size),
+            "prior_log_var": jnp.zeros(self.config.latent_size),
         }
         stats = ModelStats(
             state=RunningStats.create(self.obs_size),
@@ -186,12 +203,12 @@ class BKF:
 
     # --- the three parts --------------------------------------------------------------
     def prior(self, params: ModelParams) -> Belief:
-        if self.learn_prior:
+        if self.config.learn_prior:
             mean = params.nets["prior_mean"]
             var = jnp.exp(params.nets["prior_log_var"])
         else:
-            mean = jnp.zeros(self.latent_size)
-            var = jnp.ones(self.latent_size)
+            mean = jnp.zeros(self.config.latent_size)
+            var = jnp.ones(self.config.latent_size)
         return Belief(mean=mean, var=var)
 
     def _inputs(self, stats: ModelStats, s: jax.Array, a: jax.Array) -> jax.Array:
@@ -206,11 +223,12 @@ class BKF:
         out = self._measure_net.apply(params.nets["measure"], x)
         m, r_raw = jnp.split(out, 2, axis=-1)
         # Shift so that an untrained network (r_raw ~ 0) measures with r = init_noise.
-        shift = self.init_noise + jnp.log(-jnp.expm1(-self.init_noise))  # softplus^-1
-        return m, jax.nn.softplus(r_raw + shift) + self.min_noise
+        init_noise = self.config.init_noise
+        shift = init_noise + jnp.log(-jnp.expm1(-init_noise))  # softplus^-1
+        return m, jax.nn.softplus(r_raw + shift) + self.config.min_noise
 
     def kalman_update(self, belief: Belief, m: jax.Array, r: jax.Array) -> Belief:
-        mean, var = kalman.update(belief.mean, belief.var, m, r, self.process_noise)
+        mean, var = kalman.update(belief.mean, belief.var, m, r, self.config.process_noise)
         return Belief(mean=mean, var=var)
 
     def update(
@@ -281,5 +299,5 @@ class BKF:
         filtered in parallel over time (``kalman.filter_beliefs``)."""
         m, r = self.measure(params, s, a, s_next)  # batched over the sequence
         prior = self.prior(params)
-        mean, var = kalman.filter_beliefs(prior.mean, prior.var, m, r, self.process_noise)
+        mean, var = kalman.filter_beliefs(prior.mean, prior.var, m, r, self.config.process_noise)
         return Belief(mean=mean, var=var)

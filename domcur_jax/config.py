@@ -1,5 +1,6 @@
 """Typed configuration of a training run: ``TrainConfig`` (with ``ppo.PPOConfig`` and
-``bkf.ModelConfig`` inside), checked when it is built, and what follows from it."""
+``bkf.ModelConfig`` inside, each checking its own fields when it is built; ``TrainConfig``
+checks its own and how they relate), and what follows from it."""
 from __future__ import annotations
 
 import dataclasses
@@ -10,8 +11,7 @@ import jax
 import jax.numpy as jnp
 
 from domcur_jax import batching, bkf, ppo, rewards
-from domcur_jax.bkf import MODEL_CONTEXTS, MODEL_TARGETS, ModelConfig
-from domcur_jax.heads import PREDICTION_HEADS
+from domcur_jax.bkf import ModelConfig, check_one_of, check_positive_ints
 
 METHODS = tuple(rewards.METHODS)
 POLICY_INPUTS = ("state", "state_belief")
@@ -49,47 +49,11 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         rewards.method(self.method)  # an unknown method raises ValueError
-        if self.model.context not in MODEL_CONTEXTS:
-            raise ValueError(
-                f"unknown model.context {self.model.context!r}; allowed: {', '.join(MODEL_CONTEXTS)}"
-            )
-        if self.model.target not in MODEL_TARGETS:
-            raise ValueError(f"unknown model.target {self.model.target!r}; allowed: {', '.join(MODEL_TARGETS)}")
-        if self.model.prediction not in PREDICTION_HEADS:
-            raise ValueError(
-                f"unknown model.prediction {self.model.prediction!r}; allowed: {', '.join(PREDICTION_HEADS)}"
-            )
-        if self.policy_input not in POLICY_INPUTS:
-            raise ValueError(
-                f"unknown policy_input {self.policy_input!r}; allowed: {', '.join(POLICY_INPUTS)}"
-            )
-        if self.env_batching not in batching.BATCHING_MODES:
-            raise ValueError(
-                f"unknown env_batching {self.env_batching!r}; allowed: {', '.join(batching.BATCHING_MODES)}"
-            )
-        positive = {
-            "num_envs": self.num_envs,
-            "model_epochs": self.model_epochs,
-            "buffer_episodes": self.buffer_episodes,
-            "env_batching_chunk": self.env_batching_chunk,
-            "ppo.epochs": self.ppo.epochs,
-            "ppo.minibatches": self.ppo.minibatches,
-            "model.latent_size": self.model.latent_size,
-            "model.batch_pairs": self.model.batch_pairs,
-            "model.num_beliefs": self.model.num_beliefs,
-            "model.num_targets": self.model.num_targets,
-        }
-        for name, value in positive.items():
-            if not isinstance(value, int) or value <= 0:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        optional_positive = {
-            "model_warmup_epochs": self.model_warmup_epochs,
-            "model.causal_window": self.model.causal_window,
-            "model.max_steps_per_pass": self.model.max_steps_per_pass,
-        }
-        for name, value in optional_positive.items():
-            if value is not None and (not isinstance(value, int) or value <= 0):
-                raise ValueError(f"{name} must be a positive integer or None, got {value!r}")
+        check_one_of("policy_input", self.policy_input, POLICY_INPUTS)
+        check_one_of("env_batching", self.env_batching, batching.BATCHING_MODES)
+        check_positive_ints({"num_envs": self.num_envs, "model_epochs": self.model_epochs,
+                             "buffer_episodes": self.buffer_episodes, "env_batching_chunk": self.env_batching_chunk})
+        check_positive_ints({"model_warmup_epochs": self.model_warmup_epochs}, optional=True)
         for name, value in {"model_warmup": self.model_warmup, "clip_ramp": self.clip_ramp}.items():
             if not isinstance(value, int) or value < 0:
                 raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
@@ -97,20 +61,17 @@ class TrainConfig:
             raise ValueError(
                 f"model_random_fraction must be in [0, 1), got {self.model_random_fraction!r}"
             )
+        if self.random_action_std <= 0:
+            raise ValueError(f"random_action_std must be > 0, got {self.random_action_std!r}")
+        if self.num_envs % 2:
+            raise ValueError(
+                f"num_envs must be even (episodes come in pairs sharing xi), got {self.num_envs}"
+            )
+        # Relations between fields (ppo and model check their own in their __post_init__).
         if self.method != "random" and self.model_random_pairs >= self.num_envs // 2:
             raise ValueError(
                 f"model_random_fraction {self.model_random_fraction} leaves no episode pair to the policy "
                 f"at num_envs={self.num_envs}"
-            )
-        if self.random_action_std <= 0:
-            raise ValueError(f"random_action_std must be > 0, got {self.random_action_std!r}")
-        if not self.ppo.noise_exponent >= 0:  # also rejects NaN
-            raise ValueError(
-                f"ppo.noise_exponent must be >= 0 (0: white noise), got {self.ppo.noise_exponent!r}"
-            )
-        if self.num_envs % 2:
-            raise ValueError(
-                f"num_envs must be even (episodes come in pairs sharing xi), got {self.num_envs}"
             )
         if self.buffer_episodes < self.num_envs:
             raise ValueError(

@@ -46,6 +46,13 @@ class PPOConfig:
     # the model-only warm-up (docs/tuning.md#ppo).
     noise_exponent: float = 0.0
 
+    def __post_init__(self) -> None:
+        for name, value in {"ppo.epochs": self.epochs, "ppo.minibatches": self.minibatches}.items():
+            if not isinstance(value, int) or value <= 0:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not self.noise_exponent >= 0:  # also rejects NaN
+            raise ValueError(f"ppo.noise_exponent must be >= 0 (0: white noise), got {self.noise_exponent!r}")
+
 
 @struct.dataclass
 class PPOParams:

@@ -12,7 +12,7 @@ from conftest import FULL_OPTIMISATION
 from domcur_jax import bkf, model_loss
 from domcur_jax.evaluation import collectors
 
-MODEL = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16))
+MODEL = bkf.BKF(3, 2, bkf.ModelConfig(latent_size=4, hidden=(16, 16)))
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +28,7 @@ def _controller(s, a):
 
 
 def test_residual_target_is_what_the_nominal_next_state_does_not_explain():
-    model = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16), nominal=_controller)
+    model = bkf.BKF(3, 2, bkf.ModelConfig(latent_size=4, hidden=(16, 16), target="residual"), nominal=_controller)
     obs = jax.random.normal(jax.random.PRNGKey(1), (4, 11, 3))
     actions = jax.random.normal(jax.random.PRNGKey(2), (4, 10, 2))
     p = model.update_stats(model.init_params(jax.random.PRNGKey(0)), obs, actions)
@@ -47,7 +47,7 @@ def test_residual_target_is_what_the_nominal_next_state_does_not_explain():
     pre, _, _ = model.observe(p, belief, s0, a0, s1)
     np.testing.assert_allclose(pre, jnp.sum((target - predicted) ** 2), rtol=1e-5)
     # The same nets on the Delta-s target score another error.
-    delta = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16))
+    delta = bkf.BKF(3, 2, bkf.ModelConfig(latent_size=4, hidden=(16, 16)))
     p_delta = delta.update_stats(delta.init_params(jax.random.PRNGKey(0)), obs, actions)
     assert float(delta.prediction_error(p_delta, belief, s0, a0, s1)) != pytest.approx(float(pre))
 
@@ -101,11 +101,11 @@ def test_filtered_sequence_equals_closed_form_posterior(params):
 
 
 def test_process_noise_inflates_the_variance(params):
-    noisy = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16), process_noise=0.1)
+    noisy = bkf.BKF(3, 2, bkf.ModelConfig(latent_size=4, hidden=(16, 16), process_noise=0.1))
     belief = bkf.Belief(mean=jnp.zeros(4), var=jnp.ones(4))
     new = noisy.kalman_update(belief, jnp.ones(4), jnp.ones(4))
     np.testing.assert_allclose(new.var, 0.5 + 0.1)
-    assert float(jnp.min(MODEL.measure(params, jnp.zeros(3), jnp.zeros(2), jnp.ones(3))[1])) >= MODEL.min_noise
+    assert float(jnp.min(MODEL.measure(params, jnp.zeros(3), jnp.zeros(2), jnp.ones(3))[1])) >= MODEL.config.min_noise
 
 
 class _SpyBKF(bkf.BKF):
@@ -120,7 +120,7 @@ class _SpyBKF(bkf.BKF):
 
 def test_loss_never_scores_a_transition_with_a_belief_built_from_it(params):
     _SpyBKF.seen = []
-    spy = _SpyBKF(3, 2, latent_size=4, hidden=(16, 16))
+    spy = _SpyBKF(3, 2, bkf.ModelConfig(latent_size=4, hidden=(16, 16)))
     context = jax.random.normal(jax.random.PRNGKey(6), (11, 3))
     target = 100.0 + jax.random.normal(jax.random.PRNGKey(7), (11, 3))  # distinguishable values
     actions = jnp.zeros((10, 2))
@@ -154,7 +154,7 @@ class _IndexSpyBKF(bkf.BKF):
 @pytest.mark.parametrize("seed", range(4))
 def test_gapped_loss_keeps_targets_away_from_context(params, seed):
     _IndexSpyBKF.context, _IndexSpyBKF.targets = [], []
-    spy = _IndexSpyBKF(3, 2, latent_size=4, hidden=(16, 16))
+    spy = _IndexSpyBKF(3, 2, bkf.ModelConfig(latent_size=4, hidden=(16, 16)))
     steps = 20
     obs = jnp.broadcast_to(jnp.arange(steps + 1, dtype=jnp.float32)[:, None], (steps + 1, 3))  # s_t = t
     pred, _ = model_loss.gapped_loss(spy, params, obs, jnp.zeros((steps, 2)), jax.random.PRNGKey(seed), 1e-3)
@@ -176,7 +176,7 @@ def test_causal_loss_scores_each_target_only_with_beliefs_from_its_past(params, 
     """Against a direct double loop: target n with beliefs phi_0..phi_n (built from
     transitions 0..t-1; with a window W only phi_{n-W+1}..phi_n), never a belief that
     has seen transition n or later."""
-    model = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16))
+    model = bkf.BKF(3, 2, bkf.ModelConfig(latent_size=4, hidden=(16, 16)))
     steps = 12
     obs = jax.random.normal(jax.random.PRNGKey(3), (steps + 1, 3))
     actions = jax.random.normal(jax.random.PRNGKey(4), (steps, 2))
@@ -218,7 +218,7 @@ def _direct_mean_error(model, params, beliefs, pairs, obs, actions, target_obs=N
 
 def test_pair_loss_equals_the_mean_error_of_every_belief_on_every_target(params):
     """The expanded quadratic form in _score against one prediction per pair."""
-    model = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16))
+    model = bkf.BKF(3, 2, bkf.ModelConfig(latent_size=4, hidden=(16, 16)))
     steps = 9
     context = jax.random.normal(jax.random.PRNGKey(20), (steps + 1, 3))
     target = 3.0 * jax.random.normal(jax.random.PRNGKey(21), (steps + 1, 3))
@@ -237,7 +237,7 @@ def test_subsampled_causal_loss_scores_the_sampled_past_beliefs_of_each_sampled_
     params, num_beliefs, num_targets, window
 ):
     """causal_loss with sampled beliefs and targets against a direct loop over the pairs."""
-    model = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16))
+    model = bkf.BKF(3, 2, bkf.ModelConfig(latent_size=4, hidden=(16, 16)))
     steps = 12
     obs = jax.random.normal(jax.random.PRNGKey(30), (steps + 1, 3))
     actions = jax.random.normal(jax.random.PRNGKey(31), (steps, 2))
@@ -284,7 +284,7 @@ def _train(model, params, context_obs, context_act, target_obs, target_act, step
 
 def test_bkf_learns_a_hidden_offset():
     """s' = s + xi + noise with xi per episode: the belief must carry xi."""
-    model = bkf.BKF(1, 1, latent_size=2, hidden=(32, 32))
+    model = bkf.BKF(1, 1, bkf.ModelConfig(latent_size=2, hidden=(32, 32)))
     pairs, steps = 256, 20
     xi = jax.random.uniform(jax.random.PRNGKey(0), (pairs, 1, 1), minval=-1, maxval=1)
 

@@ -66,7 +66,7 @@ def test_the_mlp_head_fits_an_indicator_of_the_belief_that_no_affine_head_can():
 
 @pytest.fixture(scope="module", params=heads.PREDICTION_HEADS)
 def model_and_params(request):
-    model = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16), prediction=request.param)
+    model = bkf.BKF(3, 2, bkf.ModelConfig(latent_size=4, hidden=(16, 16), prediction=request.param))
     p = model.init_params(jax.random.PRNGKey(0))
     obs = jax.random.normal(jax.random.PRNGKey(1), (4, 11, 3))
     return model, model.update_stats(p, obs, jax.random.normal(jax.random.PRNGKey(2), (4, 10, 2)))
@@ -76,12 +76,12 @@ def _direct_prediction(model, params, belief, s, a):
     """f(s, a, phi) from the flax network itself, in normalised Delta-s units."""
     stats = params.stats
     x = np.concatenate([stats.state.normalize(s), stats.action.normalize(a)])
-    if model.prediction == "mlp":
-        net = MLP(tuple(model.hidden), model.obs_size)
+    if model.config.prediction == "mlp":
+        net = MLP(tuple(model.config.hidden), model.obs_size)
         return np.asarray(net.apply(params.nets["predict"], np.concatenate([x, belief.mean, np.log(belief.var)])))
-    net = MLP(tuple(model.hidden), model.obs_size * (1 + model.latent_size))
+    net = MLP(tuple(model.config.hidden), model.obs_size * (1 + model.config.latent_size))
     out = np.asarray(net.apply(params.nets["predict"], x))
-    b, c = out[: model.obs_size], out[model.obs_size:].reshape(model.obs_size, model.latent_size)
+    b, c = out[: model.obs_size], out[model.obs_size:].reshape(model.obs_size, model.config.latent_size)
     return b + c @ np.asarray(belief.mean)
 
 
@@ -125,7 +125,7 @@ def test_the_mlp_heads_sampled_losses_are_unbiased(model_and_params):
     head, net = model.head, params.nets["predict"]
     x, target = model._inputs(params.stats, s, a), model._target(params, s, a, s_next)
     log_var = jnp.log(beliefs.var)
-    keys = jax.random.split(jax.random.PRNGKey(10), 4000 if model.prediction == "mlp" else 2)
+    keys = jax.random.split(jax.random.PRNGKey(10), 4000 if model.config.prediction == "mlp" else 2)
     pair = jax.vmap(lambda k: head.mean_pair_error(net, x, target, beliefs.mean, log_var, k, 7))(keys)
     past = jax.vmap(lambda k: head.mean_past_error(net, x, target, beliefs.mean, log_var, count, k))(keys)
     spread = errors.std() / np.sqrt(len(keys))
@@ -134,7 +134,7 @@ def test_the_mlp_heads_sampled_losses_are_unbiased(model_and_params):
 
 
 def test_windowed_causal_loss_with_the_mlp_head_equals_a_direct_loop():
-    model = bkf.BKF(3, 2, latent_size=4, hidden=(16, 16), prediction="mlp")
+    model = bkf.BKF(3, 2, bkf.ModelConfig(latent_size=4, hidden=(16, 16), prediction="mlp"))
     params = model.init_params(jax.random.PRNGKey(0))
     steps, window = 10, 3
     obs = jax.random.normal(jax.random.PRNGKey(3), (steps + 1, 3))
@@ -150,5 +150,5 @@ def test_windowed_causal_loss_with_the_mlp_head_equals_a_direct_loop():
 
 
 def test_unknown_prediction_head_is_refused():
-    with pytest.raises(ValueError, match="unknown prediction head 'cubic'; allowed: affine, mlp"):
-        bkf.BKF(3, 2, prediction="cubic")
+    with pytest.raises(ValueError, match="unknown model.prediction 'cubic'; allowed: affine, mlp"):
+        bkf.ModelConfig(prediction="cubic")

@@ -83,7 +83,7 @@ def test_process_noise_keeps_the_variance_from_collapsing():
     np.testing.assert_allclose(static[-1], 1 / (1 + steps / 0.5), rtol=1e-5)
 
 
-MODEL = bkf.BKF(3, 2, latent_size=LATENT, hidden=(16, 16))
+MODEL = bkf.BKF(3, 2, bkf.ModelConfig(latent_size=LATENT, hidden=(16, 16)))
 
 
 @pytest.fixture(scope="module")
@@ -112,7 +112,7 @@ def test_observe_episode_equals_the_rollouts_one_step_observe(episode):
 @pytest.mark.parametrize("q", NOISES)
 def test_bkf_filter_sequence_is_the_parallel_filter_of_its_measurements(episode, q):
     params, obs, actions = episode
-    model = bkf.BKF(3, 2, latent_size=LATENT, hidden=(16, 16), process_noise=q)
+    model = bkf.BKF(3, 2, bkf.ModelConfig(latent_size=LATENT, hidden=(16, 16), process_noise=q))
     beliefs = model.filter_sequence(params, obs[:-1], actions, obs[1:])
     m, r = model.measure(params, obs[:-1], actions, obs[1:])
     prior = model.prior(params)
