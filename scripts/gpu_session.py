@@ -22,7 +22,12 @@ it ends (small JSON, figures and lean policy exports; never full checkpoints):
   findbox_grid   benchmarks.seed_sweep of findbox over benchmarks/variants/findbox_gpu_rule.json,
                  4 seeds of each variant in one vmapped train_step, --deterministic
   spots_grid     the same for spots over benchmarks/variants/spots_gpu_rule.json
-  fetchslide     the fetchslide Tables I and II (its gpu preset's policies trained there)
+  fetchslide_train_domain_curiosity, fetchslide_train_curiosity, fetchslide_train_task
+                 the fetchslide gpu preset's policy of each learned collector, one step each
+                 (seed 0; lean policy exports, the run's puck_paths.png; run directories under --work)
+  fetchslide     the fetchslide Tables I and II over 2 evaluation seeds on those three policies
+                 (--runs), with the error-versus-samples figures; the collected episodes stay
+                 under --work, only tables, JSON and figures come back
   spots          the spots gpu preset, end to end
   findbox_probe  benchmarks.findbox_model_probe at its gpu size, the preset's model and the pair loss
   env_throughput benchmarks.steps_per_sec: env-only rollouts of findbox and fetchslide at
@@ -50,6 +55,10 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
+FETCHSLIDE_METHODS = ("domain_curiosity", "curiosity", "task")  # the learned collectors of its tables
+FETCHSLIDE_TRAIN_STEPS = tuple(f"fetchslide_train_{m}" for m in FETCHSLIDE_METHODS)
+
+
 @dataclasses.dataclass(frozen=True)
 class Sizes:
     """The size arguments of every step's commands, and the seconds each step is expected to
@@ -65,6 +74,7 @@ class Sizes:
     profile_findbox: tuple[str, ...]
     grid: tuple[str, ...]  # seed_sweep's size arguments
     grid_variants: str  # its variants file in benchmarks/variants/ ("{env}" is the env's name)
+    fetchslide_train: tuple[str, ...]
     fetchslide: tuple[str, ...]
     spots: tuple[str, ...]
     findbox_probe: tuple[str, ...]
@@ -87,7 +97,7 @@ class Context:
 
 GPU = Sizes(
     expected_s={"findbox_train": 540, "findbox_repeat": 540, "findbox_eval": 300, "peers": 420, "profile": 420,
-                "findbox_grid": 560, "spots_grid": 560, "fetchslide": 540, "spots": 480, "findbox_probe": 240,
+                "findbox_grid": 560, "spots_grid": 560, **dict.fromkeys(FETCHSLIDE_TRAIN_STEPS, 480), "fetchslide": 540, "spots": 480, "findbox_probe": 240,
                 "env_throughput": 280},  # on one H100 or H200
 
     seeds=("0", "1", "2", "3"),
@@ -99,6 +109,7 @@ GPU = Sizes(
     profile_findbox=("--num-envs", "2048", "--warmup", "1", "--iterations", "1"),  # a GPU tracer keeps a few M kernels
     grid=("--preset", "cpu", "--seeds", "4"),
     grid_variants="{env}_gpu_rule.json",
+    fetchslide_train=("--preset", "gpu"),
     fetchslide=("--preset", "gpu", "--seeds", "2"),
     spots=("--preset", "gpu"),
     findbox_probe=("--size", "gpu"),
@@ -117,6 +128,7 @@ SMOKE = Sizes(
     profile_findbox=("--preset", "cpu", "--num-envs", "4", "--warmup", "0", "--iterations", "1"),
     grid=("--preset", "cpu", "--seeds", "2", "--iterations", "2", "--eval-episodes", "2"),
     grid_variants="smoke.json",
+    fetchslide_train=("--preset", "cpu", "--iterations", "2", "--num-envs", "4", "--eval-episodes", "2"),
     fetchslide=("--preset", "cpu", "--seeds", "1", "--episodes", "10", "--evaluator-steps", "2",
                 "--train-iterations", "2", "--train-num-envs", "4"),
     spots=("--preset", "cpu", "--iterations", "2", "--num-envs", "8", "--eval-episodes", "6"),
@@ -241,10 +253,30 @@ def copy_small(files: Iterable[Path], dest: Path, max_bytes: int, log: Path) -> 
                           f"{max_bytes / 2**20:.0f} MiB\n")
 
 
+def fetchslide_train(method: str):
+    """A step: the fetchslide gpu preset's ``method`` policy, lean, into ``--work``."""
+
+    def step(out: Path, left: float, ctx: Context) -> None:
+        runs = ctx.work / f"fetchslide-{method}"
+        run(python("-m", "experiments.run", "--env", "fetchslide", *ctx.sizes.fetchslide_train, "--method", method,
+                   "--checkpoint-every", "0", "--out", str(runs)), out / "log.txt", left - 20)
+        copy_run_files(runs, out / method)
+
+    return step
+
+
 def fetchslide(out: Path, left: float, ctx: Context) -> None:
-    sizes = ctx.sizes
-    run(python("-m", "experiments.evaluate", "--env", "fetchslide", *sizes.fetchslide,
-               "--out", str(out / "evaluation")), out / "log.txt", left - 20)
+    """Tables I and II on this session's fetchslide_train policies (all three, or it does not start)."""
+    runs = [ctx.work / f"fetchslide-{method}" for method in FETCHSLIDE_METHODS]
+    if not all((r / "policy").is_dir() for r in runs):
+        (out / "log.txt").write_text("[session] no fetchslide policies: run fetchslide_train first\n")
+        return
+    evaluation = ctx.work / "fetchslide-evaluation"
+    run(python("-m", "experiments.evaluate", "--env", "fetchslide", *ctx.sizes.fetchslide,
+               "--runs", *map(str, runs), "--out", str(evaluation)), out / "log.txt", left - 20)
+    for path in evaluation.glob("*"):
+        if path.is_file() and path.suffix in (".json", ".md", ".csv", ".png"):
+            shutil.copy2(path, out / path.name)
 
 
 def spots(out: Path, left: float, ctx: Context) -> None:
@@ -275,7 +307,8 @@ def env_throughput(out: Path, left: float, ctx: Context) -> None:
 
 STEPS = {"findbox_train": findbox_train, "findbox_repeat": findbox_repeat, "findbox_eval": findbox_eval,
          "peers": peers, "profile": profile, "findbox_grid": grid("findbox"), "spots_grid": grid("spots"),
-         "fetchslide": fetchslide, "spots": spots, "findbox_probe": findbox_probe, "env_throughput": env_throughput}
+         **{f"fetchslide_train_{m}": fetchslide_train(m) for m in FETCHSLIDE_METHODS}, "fetchslide": fetchslide,
+         "spots": spots, "findbox_probe": findbox_probe, "env_throughput": env_throughput}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -208,3 +208,35 @@ def test_findbox_repeat_and_the_grids_run_deterministic_commands_into_new_folder
     assert [r[r.index("--run") + 1] for r in rows] == ["1", "2"]
     assert [g[g.index("--env") + 1] for g in grids] == ["findbox", "spots"]
     assert all(Path(g[g.index("--variants") + 1]).is_file() for g in grids)
+
+
+def test_fetchslide_trains_its_three_policies_then_evaluates_them_by_runs(session, tmp_path, monkeypatch):
+    """The fetchslide_train steps train each learned collector into its own folder; fetchslide evaluates
+    exactly those (--runs) and brings back only small files (commands faked)."""
+    commands = []
+
+    def fake_run(command, log, timeout):
+        commands.append(command[1:])
+        if command[2] == "experiments.run":
+            (Path(command[command.index("--out") + 1]) / "policy").mkdir(parents=True)
+        if command[2] == "experiments.evaluate":
+            evaluation = Path(command[command.index("--out") + 1])
+            (evaluation / "episodes").mkdir(parents=True)
+            for name in ("results.json", "table1_xi_error.md", "xi_error_vs_t.png", "episodes.npz"):
+                (evaluation / name).write_text("x")
+        return session._run([sys.executable, "-c", "pass"], log, 30)
+
+    monkeypatch.setattr(session, "run", fake_run)
+    monkeypatch.setattr(session, "copy_run_files", lambda runs, dest: None)
+    out, work = tmp_path / "out", tmp_path / "work"
+    assert session.main([str(out), "--smoke", "--steps", *session.FETCHSLIDE_TRAIN_STEPS, "fetchslide",
+                         "--work", str(work)]) == 0
+    trains = [c for c in commands if c[1] == "experiments.run"]
+    assert [c[c.index("--method") + 1] for c in trains] == list(session.FETCHSLIDE_METHODS)
+    folders = [c[c.index("--out") + 1] for c in trains]
+    (evaluate,) = [c for c in commands if c[1] == "experiments.evaluate"]
+    assert evaluate[evaluate.index("--runs") + 1:evaluate.index("--runs") + 4] == folders
+    with tarfile.open(out / "fetchslide.tar.gz") as tar:
+        names = set(tar.getnames())
+    assert {"fetchslide/results.json", "fetchslide/table1_xi_error.md", "fetchslide/xi_error_vs_t.png"} <= names
+    assert not any("npz" in n or "episodes" in n for n in names)
