@@ -98,7 +98,8 @@ def _spots(name: str) -> Preset:
             description="small CPU run: 256 parallel episodes x 900 iterations (300 model-only)",
             measured={
                 "cpu": "domain curiosity entered all three spots in 100 / 89 / 100 / 95 % of evaluation "
-                       "episodes, seeds 0-3 (2 cores, 2026-12-16)",
+                       "episodes, seeds 0-3 (2 cores, 2026-12-16); after a change of float rounding only, "
+                       "seed 0 entered two of the three (2 cores, 2026-12-22)",
                 "gpu": "all three spots in 0 / 100 / 0 / 100 % of evaluation episodes, seeds 0-3 "
                        "(NVIDIA H200, 2026-12-22)",
             },
