@@ -245,13 +245,15 @@ def test_a_nonfinite_episode_keeps_its_whole_pair_out_of_the_model_buffer():
         (dict(policy_input="pixels"), "unknown policy_input"),
         (dict(env_batching="threads"), "unknown env_batching"),
         (dict(model_warmup=-1), "model_warmup must be a non-negative integer"),
-        (dict(model=ModelConfig(context="future")), "unknown model.context 'future'"),
-        (dict(ppo=PPOConfig(noise_exponent=-0.5)), r"ppo.noise_exponent must be >= 0 \(0: white noise\), got -0.5"),
+        # The nested configs check their own fields when they are built.
+        (lambda: dict(model=ModelConfig(context="future")), "unknown model.context 'future'"),
+        (lambda: dict(ppo=PPOConfig(noise_exponent=-0.5)),
+         r"ppo.noise_exponent must be >= 0 \(0: white noise\), got -0.5"),
     ],
 )
 def test_config_rejects_bad_values(change, message):
     with pytest.raises(ValueError, match=message):
-        dataclasses.replace(CONFIG, **change)
+        dataclasses.replace(CONFIG, **(change() if callable(change) else change))
 
 
 def test_model_config_reaches_the_bkf():
