@@ -285,9 +285,8 @@ def test_bad_model_warmup_epochs_is_refused():
 
 @pytest.mark.parametrize("window", [0, -2, 1.5])
 def test_bad_causal_window_is_refused(window):
-    model = dataclasses.replace(CONFIG.model, context="causal", causal_window=window)
     with pytest.raises(ValueError, match=f"model.causal_window must be a positive integer or None, got {window}"):
-        dataclasses.replace(CONFIG, model=model)
+        dataclasses.replace(CONFIG.model, context="causal", causal_window=window)  # ModelConfig checks its own
 
 
 def test_model_random_fraction_plays_random_pairs_for_the_model_only():
