@@ -29,13 +29,14 @@ scored on target transitions they share nothing with (``ModelConfig.context`` sa
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Sequence
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from domcur_jax import heads, kalman
+from domcur_jax.checks import check_one_of, check_positive_ints
 from domcur_jax.networks import MLP
 from domcur_jax.normalizer import RunningStats
 
@@ -44,21 +45,6 @@ MODEL_CONTEXTS = ("pair", "gapped", "both", "causal")
 MODEL_TARGETS = ("delta", "residual")
 
 Nominal = Callable[[jax.Array, jax.Array], jax.Array]  # (obs, action) -> nominal next obs
-
-
-def check_one_of(name: str, value: Any, allowed: Sequence[str]) -> None:
-    """ValueError (one line, naming the setting) unless ``value`` is one of ``allowed``."""
-    if value not in allowed:
-        raise ValueError(f"unknown {name} {value!r}; allowed: {', '.join(allowed)}")
-
-
-def check_positive_ints(values: dict[str, Any], optional: bool = False) -> None:
-    """ValueError naming the first setting that is not a positive int (``optional``: or None)."""
-    for name, value in values.items():
-        if optional and value is None:
-            continue
-        if not isinstance(value, int) or value <= 0:
-            raise ValueError(f"{name} must be a positive integer{' or None' if optional else ''}, got {value!r}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -11,7 +11,8 @@ import jax
 import jax.numpy as jnp
 
 from domcur_jax import batching, bkf, ppo, rewards
-from domcur_jax.bkf import ModelConfig, check_one_of, check_positive_ints
+from domcur_jax.bkf import ModelConfig
+from domcur_jax.checks import check_one_of, check_positive_ints
 
 METHODS = tuple(rewards.METHODS)
 POLICY_INPUTS = ("state", "state_belief")

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from domcur_jax.checks import check_positive_ints
 from domcur_jax.networks import MLP
 from domcur_jax.normalizer import RunningStats
 
@@ -47,9 +48,7 @@ class PPOConfig:
     noise_exponent: float = 0.0
 
     def __post_init__(self) -> None:
-        for name, value in {"ppo.epochs": self.epochs, "ppo.minibatches": self.minibatches}.items():
-            if not isinstance(value, int) or value <= 0:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        check_positive_ints({"ppo.epochs": self.epochs, "ppo.minibatches": self.minibatches})
         if not self.noise_exponent >= 0:  # also rejects NaN
             raise ValueError(f"ppo.noise_exponent must be >= 0 (0: white noise), got {self.noise_exponent!r}")
 
