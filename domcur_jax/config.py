@@ -27,6 +27,11 @@ class TrainConfig:
     curiosity_lambda: float = 1e4  # lambda of the domain-curiosity / curiosity term
     control_cost_coef: float = 1e-3  # c
     contact_cost_coef: float = 1.0  # c_f
+    # Lower bound of a step's r_cur = eps_pre - eps_post in the reward (None: unbounded, the
+    # paper's). A belief update that makes the model's prediction worse is model error, not
+    # information; on findbox such steps made touching the box a coin flip of +-1e6
+    # (docs/tuning.md#findbox). 0 pays only for errors the update explains.
+    r_cur_min: float | None = None
     model_warmup: int = 20  # iterations with only model updates (no policy or value update)
     clip_ramp: int = 50  # iterations over which the clip goes from 0 to ppo.clip
     model_epochs: int = 4
@@ -62,6 +67,8 @@ class TrainConfig:
             raise ValueError(
                 f"model_random_fraction must be in [0, 1), got {self.model_random_fraction!r}"
             )
+        if self.r_cur_min is not None and not math.isfinite(self.r_cur_min):
+            raise ValueError(f"r_cur_min must be a finite number or None (no bound), got {self.r_cur_min!r}")
         if self.random_action_std <= 0:
             raise ValueError(f"random_action_std must be > 0, got {self.random_action_std!r}")
         if self.num_envs % 2:
@@ -78,6 +85,12 @@ class TrainConfig:
             raise ValueError(
                 f"buffer_episodes ({self.buffer_episodes}) must be >= num_envs ({self.num_envs})"
             )
+
+    @property
+    def reward_weights(self) -> rewards.RewardWeights:
+        """The coefficients of the per-step reward (Eq. 5)."""
+        floor = -math.inf if self.r_cur_min is None else self.r_cur_min
+        return rewards.RewardWeights(self.curiosity_lambda, self.control_cost_coef, self.contact_cost_coef, floor)
 
     @property
     def model_random_pairs(self) -> int:

@@ -2,8 +2,9 @@
 
 eps_pre / eps_post are the model's squared prediction errors of the same transition
 before and after the belief update that observed it (``BKF.prediction_error``).
-The costs are penalties >= 0 and enter with a minus sign. ``METHODS`` names what each
-training method is (``Method``): its reward signal and whether it learns a policy.
+The costs are penalties >= 0 and enter with a minus sign. ``RewardWeights`` holds the
+coefficients (a pytree, so that they can differ between vmapped runs). ``METHODS`` names
+what each training method is (``Method``): its reward signal and whether it learns a policy.
 """
 from __future__ import annotations
 
@@ -35,15 +36,25 @@ class RewardTerms:
         return {"control_cost_share": control / whole, "contact_cost_share": contact / whole}
 
 
-def domain_curiosity_signal(eps_pre: jax.Array, eps_post: jax.Array, task_reward: jax.Array, lam: float):
-    return lam * (eps_pre - eps_post)
+@struct.dataclass
+class RewardWeights:
+    """lambda, c and c_f of Eq. 5, and the lower bound of a step's r_cur (-inf: none, the paper's)."""
+
+    lam: float | jax.Array
+    control: float | jax.Array
+    contact: float | jax.Array
+    r_cur_min: float | jax.Array = -jnp.inf
 
 
-def curiosity_signal(eps_pre: jax.Array, eps_post: jax.Array, task_reward: jax.Array, lam: float):
-    return lam * eps_pre
+def domain_curiosity_signal(eps_pre: jax.Array, eps_post: jax.Array, task_reward: jax.Array, w: RewardWeights):
+    return w.lam * jnp.maximum(eps_pre - eps_post, w.r_cur_min)
 
 
-def task_signal(eps_pre: jax.Array, eps_post: jax.Array, task_reward: jax.Array, lam: float):
+def curiosity_signal(eps_pre: jax.Array, eps_post: jax.Array, task_reward: jax.Array, w: RewardWeights):
+    return w.lam * eps_pre
+
+
+def task_signal(eps_pre: jax.Array, eps_post: jax.Array, task_reward: jax.Array, w: RewardWeights):
     return task_reward
 
 
@@ -52,15 +63,15 @@ class Method:
     """What a training method is: its reward signal, and whether a policy acts and learns."""
 
     name: str
-    signal: Callable[[jax.Array, jax.Array, jax.Array, float], jax.Array]
+    signal: Callable[[jax.Array, jax.Array, jax.Array, RewardWeights], jax.Array]
     learns_policy: bool = True  # False: the non-learned random collector (the model still trains)
 
-    def reward_terms(self, eps_pre, eps_post, task_reward, control_cost, contact_cost, lam,
-                     control_coef, contact_coef) -> RewardTerms:
+    def reward_terms(self, eps_pre, eps_post, task_reward, control_cost, contact_cost,
+                     weights: RewardWeights) -> RewardTerms:
         return RewardTerms(
-            signal=self.signal(eps_pre, eps_post, task_reward, lam),
-            control=-control_coef * control_cost,
-            contact=-contact_coef * contact_cost,
+            signal=self.signal(eps_pre, eps_post, task_reward, weights),
+            control=-weights.control * control_cost,
+            contact=-weights.contact * contact_cost,
         )
 
 

@@ -217,10 +217,8 @@ def make_train(
         ))
 
     def reward_terms(r: Rollout) -> rewards.RewardTerms:
-        return method.reward_terms(
-            r.eps_pre, r.eps_post, r.task_reward, r.control_cost, r.contact_cost,
-            config.curiosity_lambda, config.control_cost_coef, config.contact_cost_coef,
-        )
+        return method.reward_terms(r.eps_pre, r.eps_post, r.task_reward, r.control_cost, r.contact_cost,
+                                   config.reward_weights)
 
     def policy_update(ts: TrainState, r: Rollout, reward: jax.Array, valid: jax.Array, key: jax.Array):
         """PPO on this iteration's episodes; nothing of the policy learns in the model-only

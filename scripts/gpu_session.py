@@ -22,6 +22,9 @@ it ends (small JSON, figures and lean policy exports; never full checkpoints):
   findbox_grid   benchmarks.seed_sweep of findbox over benchmarks/variants/findbox_gpu_rule.json,
                  4 seeds of each variant in one vmapped train_step, --deterministic
   spots_grid     the same for spots over benchmarks/variants/spots_gpu_rule.json
+                 (``--variants FILE`` replaces both grids' files; ``--parallel-variants`` trains
+                 each variant in its own process at the same time, each process given an equal
+                 share of the GPU's memory: at these sizes one process leaves the card mostly idle)
   fetchslide_train_domain_curiosity, fetchslide_train_curiosity, fetchslide_train_task
                  the fetchslide gpu preset's policy of each learned collector, one step each
                  (seed 0; lean policy exports, the run's puck_paths.png; run directories under --work)
@@ -89,6 +92,8 @@ class Context:
     sizes: Sizes
     work: Path  # run directories too large to bring back (``--work``)
     policies: Path | None = None  # findbox_eval: a findbox_train 'runs' folder of an earlier session
+    variants: Path | None = None  # the grids' variants file, instead of ``Sizes.grid_variants``
+    parallel_variants: bool = False  # the grids: one seed_sweep process per variant, all at once
 
     @property
     def findbox_runs(self) -> Path:
@@ -229,15 +234,51 @@ def profile(out: Path, left: float, ctx: Context) -> None:
 
 
 def grid(env_name: str):
-    """A step: ``benchmarks.seed_sweep`` of ``env_name`` over its variants file (``Sizes.grid_variants``)."""
+    """A step: ``benchmarks.seed_sweep`` of ``env_name`` over its variants file (``Context.variants``
+    or ``Sizes.grid_variants``), in one process or one process per variant."""
 
     def step(out: Path, left: float, ctx: Context) -> None:
-        run(python("-m", "benchmarks.seed_sweep", "--env", env_name, *ctx.sizes.grid, "--deterministic",
-                   "--variants", str(REPO / "benchmarks" / "variants" / ctx.sizes.grid_variants.format(env=env_name)),
-                   "--time-budget", f"{0.5 * left:.0f}", "--json", str(out / f"{env_name}_grid.jsonl")),
-            out / "log.txt", left - 20)
+        variants = ctx.variants or REPO / "benchmarks" / "variants" / ctx.sizes.grid_variants.format(env=env_name)
+        sweep = python("-m", "benchmarks.seed_sweep", "--env", env_name, *ctx.sizes.grid, "--deterministic")
+        if not ctx.parallel_variants:
+            run([*sweep, "--variants", str(variants), "--time-budget", f"{0.5 * left:.0f}",
+                 "--json", str(out / f"{env_name}_grid.jsonl")], out / "log.txt", left - 20)
+            return
+        entries = json.loads(variants.read_text())
+        commands = []
+        for i, entry in enumerate(entries):
+            one = out / f"variant{i}.json"
+            one.write_text(json.dumps([entry]))
+            commands.append([*sweep, "--variants", str(one), "--json", str(out / f"{env_name}_grid{i}.jsonl")])
+        run_together(commands, out, left - 20)
 
     return step
+
+
+def run_together(commands: list[list[str]], out: Path, timeout: float) -> None:
+    """``commands`` at once, each with its own log ``out/log<i>.txt`` and an equal share of the
+    GPU's memory; each one's exit code (124 if still running after ``timeout``) into ``exit_codes``."""
+    env = {**os.environ, "XLA_PYTHON_CLIENT_MEM_FRACTION": f"{0.9 / len(commands):.2f}"}
+    logs = [(out / f"log{i}.txt").open("a") for i in range(len(commands))]
+    procs = []
+    for command, log in zip(commands, logs):
+        log.write(f"$ {' '.join(command)}\n")
+        log.flush()
+        procs.append(subprocess.Popen(command, cwd=REPO, stdout=log, stderr=subprocess.STDOUT, env=env))
+    deadline = time.time() + timeout
+    codes = []
+    for proc in procs:
+        try:
+            codes.append(proc.wait(timeout=max(deadline - time.time(), 1)))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+            codes.append(124)
+    for log in logs:
+        log.close()
+    with (out / "exit_codes").open("a") as exit_codes:
+        for code, command in zip(codes, commands):
+            exit_codes.write(f"{code} {' '.join(command[1:])}\n")
 
 
 def copy_small(files: Iterable[Path], dest: Path, max_bytes: int, log: Path) -> None:
@@ -317,6 +358,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=570.0, help="time budget of the whole session (default 570)")
     p.add_argument("--steps", nargs="+", choices=list(STEPS), default=list(STEPS), help="steps to run, in order")
     p.add_argument("--policies", type=Path, help="findbox_eval: a findbox_train 'runs' folder from an earlier session")
+    p.add_argument("--variants", type=Path, help="findbox_grid / spots_grid: this variants file instead of the env's")
+    p.add_argument("--parallel-variants", action="store_true",
+                   help="findbox_grid / spots_grid: one process per variant, all at once")
     p.add_argument("--smoke", action="store_true", help="the smallest sizes (a CPU check of the script)")
     p.add_argument("--work", type=Path, default=Path("runs/gpu-session"),
                    help="new folder for the run directories, which stay on the machine (default runs/gpu-session)")
@@ -324,7 +368,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.work.exists() and any(args.work.iterdir()):
         p.error(f"--work {args.work} exists and is not empty; choose a new folder")
     ctx = Context(sizes=SMOKE if args.smoke else GPU, work=args.work.resolve(),
-                  policies=args.policies.resolve() if args.policies else None)
+                  policies=args.policies.resolve() if args.policies else None,
+                  variants=args.variants.resolve() if args.variants else None,
+                  parallel_variants=args.parallel_variants)
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     started = time.time()

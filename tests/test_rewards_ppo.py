@@ -7,10 +7,11 @@ import pytest
 from domcur_jax import ppo, rewards
 
 
-def reward(method, eps_pre, eps_post, control_cost, lam, contact_cost=0.0, control_coef=1.0, contact_coef=1.0):
+def reward(method, eps_pre, eps_post, control_cost, lam, contact_cost=0.0, control_coef=1.0, contact_coef=1.0,
+           r_cur_min=-jnp.inf):
     """The per-step reward ``Method.reward_terms`` gives (no task reward)."""
-    return rewards.method(method).reward_terms(eps_pre, eps_post, 0.0, control_cost, contact_cost, lam,
-                                               control_coef, contact_coef).total
+    weights = rewards.RewardWeights(lam, control_coef, contact_coef, r_cur_min)
+    return rewards.method(method).reward_terms(eps_pre, eps_post, 0.0, control_cost, contact_cost, weights).total
 
 
 def test_reward_formulas():
@@ -23,6 +24,26 @@ def test_reward_formulas():
     # curiosity: r = -c * control + lam * eps_pre, whatever eps_post is
     r = reward("curiosity", jnp.array(0.5), jnp.array(0.3), jnp.array(4.0), lam=10.0, control_coef=0.5)
     assert float(r) == pytest.approx(3.0)
+
+
+def test_r_cur_floor():
+    # a belief update that worsens the prediction (eps_post > eps_pre) costs lam * r_cur unbounded...
+    assert float(reward("domain_curiosity", 0.2, 0.5, 0.0, lam=10.0)) == pytest.approx(-3.0)
+    # ...and nothing below the floor r_cur_min, while an explained error is paid in full
+    assert float(reward("domain_curiosity", 0.2, 0.5, 0.0, lam=10.0, r_cur_min=0.0)) == pytest.approx(0.0)
+    assert float(reward("domain_curiosity", 0.2, 0.5, 0.0, lam=10.0, r_cur_min=-0.1)) == pytest.approx(-1.0)
+    assert float(reward("domain_curiosity", 0.5, 0.2, 0.0, lam=10.0, r_cur_min=0.0)) == pytest.approx(3.0)
+    # curiosity has no r_cur to bound
+    assert float(reward("curiosity", 0.2, 0.5, 0.0, lam=10.0, r_cur_min=1.0)) == pytest.approx(2.0)
+
+
+def test_train_config_reward_weights():
+    from domcur_jax.config import TrainConfig
+    w = TrainConfig(curiosity_lambda=5.0, control_cost_coef=0.1, contact_cost_coef=0.2, r_cur_min=0.0).reward_weights
+    assert (w.lam, w.control, w.contact, w.r_cur_min) == (5.0, 0.1, 0.2, 0.0)
+    assert TrainConfig().reward_weights.r_cur_min == -float("inf")
+    with pytest.raises(ValueError, match="r_cur_min"):
+        TrainConfig(r_cur_min=float("nan"))
 
 
 def test_gae_hand_computed():

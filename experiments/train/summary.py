@@ -78,7 +78,7 @@ def summarise(plan: RunPlan, env: Env, collect: Callable, ts: TrainState, files:
     c = plan.train_config
     terms = rewards.method(plan.method).reward_terms(
         rollout.eps_pre, rollout.eps_post, rollout.task_reward, rollout.control_cost, rollout.contact_cost,
-        c.curiosity_lambda, c.control_cost_coef, c.contact_cost_coef)
+        c.reward_weights)
     summary: dict[str, Any] = {
         "env": plan.env_name, "method": plan.method, "preset": plan.preset_name,
         "preset_description": plan.description,
