@@ -89,8 +89,8 @@ class TrainConfig:
     @property
     def reward_weights(self) -> rewards.RewardWeights:
         """The coefficients of the per-step reward (Eq. 5)."""
-        floor = -math.inf if self.r_cur_min is None else self.r_cur_min
-        return rewards.RewardWeights(self.curiosity_lambda, self.control_cost_coef, self.contact_cost_coef, floor)
+        return rewards.RewardWeights(self.curiosity_lambda, self.control_cost_coef, self.contact_cost_coef,
+                                     self.r_cur_min)
 
     @property
     def model_random_pairs(self) -> int:

@@ -38,16 +38,17 @@ class RewardTerms:
 
 @struct.dataclass
 class RewardWeights:
-    """lambda, c and c_f of Eq. 5, and the lower bound of a step's r_cur (-inf: none, the paper's)."""
+    """lambda, c and c_f of Eq. 5, and the lower bound of a step's r_cur (None: none, the paper's)."""
 
     lam: float | jax.Array
     control: float | jax.Array
     contact: float | jax.Array
-    r_cur_min: float | jax.Array = -jnp.inf
+    r_cur_min: float | jax.Array | None = None
 
 
 def domain_curiosity_signal(eps_pre: jax.Array, eps_post: jax.Array, task_reward: jax.Array, w: RewardWeights):
-    return w.lam * jnp.maximum(eps_pre - eps_post, w.r_cur_min)
+    r_cur = eps_pre - eps_post
+    return w.lam * (r_cur if w.r_cur_min is None else jnp.maximum(r_cur, w.r_cur_min))
 
 
 def curiosity_signal(eps_pre: jax.Array, eps_post: jax.Array, task_reward: jax.Array, w: RewardWeights):

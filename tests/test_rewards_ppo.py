@@ -8,7 +8,7 @@ from domcur_jax import ppo, rewards
 
 
 def reward(method, eps_pre, eps_post, control_cost, lam, contact_cost=0.0, control_coef=1.0, contact_coef=1.0,
-           r_cur_min=-jnp.inf):
+           r_cur_min=None):
     """The per-step reward ``Method.reward_terms`` gives (no task reward)."""
     weights = rewards.RewardWeights(lam, control_coef, contact_coef, r_cur_min)
     return rewards.method(method).reward_terms(eps_pre, eps_post, 0.0, control_cost, contact_cost, weights).total
@@ -41,7 +41,7 @@ def test_train_config_reward_weights():
     from domcur_jax.config import TrainConfig
     w = TrainConfig(curiosity_lambda=5.0, control_cost_coef=0.1, contact_cost_coef=0.2, r_cur_min=0.0).reward_weights
     assert (w.lam, w.control, w.contact, w.r_cur_min) == (5.0, 0.1, 0.2, 0.0)
-    assert TrainConfig().reward_weights.r_cur_min == -float("inf")
+    assert TrainConfig().reward_weights.r_cur_min is None
     with pytest.raises(ValueError, match="r_cur_min"):
         TrainConfig(r_cur_min=float("nan"))
 
