@@ -35,6 +35,8 @@ clip(u, -1, 1), the action that was applied.
 """
 from __future__ import annotations
 
+import dataclasses
+import functools
 from typing import Any, Callable
 
 import jax
@@ -50,6 +52,7 @@ from domcur_jax.config import TrainConfig, make_model, model_schedule, policy_in
 from domcur_jax.normalizer import RunningStats
 from domcur_jax.sharding import Layout, num_envs_error
 
+
 @struct.dataclass
 class TrainState:
     policy: ppo.PPOParams
@@ -62,6 +65,169 @@ class TrainState:
     rng: jax.Array
     iteration: jax.Array  # () int32, completed train_step calls
     nonfinite_episodes: jax.Array  # () int32, episodes masked out so far
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """What ``train_step`` uses besides the state, built once by ``make_train``."""
+
+    env: Any
+    config: TrainConfig
+    method: rewards.Method
+    model: bkf.BKF
+    collect: Callable[..., Rollout]
+    policy_optimizer: optax.GradientTransformation
+    model_optimizer: optax.GradientTransformation
+    model_update: Callable[..., tuple[Any, Any, jax.Array]]  # make_model_update's
+    layout: Layout
+    capacity: int  # episodes the model buffer holds
+    random_envs: jax.Array | None  # (num_envs,) the model_random_fraction episodes; None: none
+    last_step: jax.Array  # (T, 1) True at each episode's last step, terminal for GAE
+
+    @property
+    def half(self) -> int:
+        return self.config.num_envs // 2
+
+
+def make_train(
+    env: Any, config: TrainConfig, buffer_episodes: int | None = None, donate_state: bool = True,
+    mesh: jax.sharding.Mesh | None = None,
+) -> tuple[Callable[[jax.Array], TrainState], Callable[[TrainState], tuple[TrainState, dict]]]:
+    """Build the jitted ``init_fn(key) -> TrainState`` and ``train_step(ts) -> (ts, metrics)``.
+
+    ``buffer_episodes`` overrides the device-fitted capacity (``buffer_capacity``).
+    ``mesh`` (axis "envs", ``domcur_jax.sharding.make_mesh``) splits the episodes, the
+    learning batches and the model buffer over its devices; the result is the
+    single-device one up to float summation order (docs/architecture.md, "Several devices").
+    With ``donate_state`` (the default) train_step donates its input state to XLA, so the
+    new state is written into the old one's memory instead of copying the model buffer
+    every call; the state passed in is then deleted (write ``ts, m = train_step(ts)``).
+    Pass ``donate_state=False`` to call train_step more than once on the same state.
+    Under an outer ``jax.jit``/``jax.vmap`` the donation is the outer function's choice.
+    """
+    trainer = make_trainer(env, config, buffer_episodes, Layout(mesh))
+    return (jax.jit(functools.partial(init_state, trainer)),
+            jax.jit(functools.partial(train_step, trainer), donate_argnums=0 if donate_state else ()))
+
+
+def train_step(t: Trainer, ts: TrainState) -> tuple[TrainState, dict]:
+    """One iteration of Algorithm 1 for ``num_envs`` episodes (the module's docstring)."""
+    config, env = t.config, t.env
+    rng, k_xi, k_collect, k_policy, k_model = jax.random.split(ts.rng, 5)
+    # Line 4: one xi per pair of episodes (env i and i + num_envs/2: the model's
+    # context and target episodes).
+    xi = jnp.tile(jax.vmap(env.sample_domain)(jax.random.split(k_xi, t.half)), (2, 1))
+    # Lines 5-15: reset, then step with pre/post-update errors and belief updates.
+    rollout, valid = mask_nonfinite(t.collect(ts, k_collect, xi, t.random_envs))
+    policy_valid = valid if t.random_envs is None else valid & ~t.random_envs  # the policy's own episodes
+    terms = reward_terms(t.method, rollout, config.reward_weights)  # line 13: r = lambda r_cur - costs
+    reward = jnp.where(valid[None], terms.total, 0.0)
+    (policy, policy_opt, return_stats), ppo_info = policy_update(t, ts, rollout, reward, policy_valid, k_policy)  # 16
+    # Line 17: the episodes join the model's statistics and buffer, then the model trains.
+    model_params, buffer = remember_episodes(t, ts, rollout, valid)
+    nets, model_opt, model_loss = t.model_update(
+        model_params.nets, ts.model_opt, model_params.stats, buffer, ts.iteration, k_model
+    )
+    num_masked = config.num_envs - jnp.sum(valid).astype(jnp.int32)
+    new_ts = TrainState(
+        policy=policy, policy_opt=policy_opt, model=model_params.replace(nets=nets), model_opt=model_opt,
+        obs_stats=ts.obs_stats.merge(rollout.obs[:-1], jnp.broadcast_to(policy_valid[None], reward.shape)),
+        return_stats=return_stats, buffer=buffer, rng=rng, iteration=ts.iteration + 1,
+        nonfinite_episodes=ts.nonfinite_episodes + num_masked,
+    )
+    metrics = iteration_metrics(rollout, terms, reward, policy_valid, model_loss, num_masked)
+    return t.layout.state(new_ts), {**ppo_info, **metrics}
+
+
+def make_trainer(env: Any, config: TrainConfig, buffer_episodes: int | None, layout: Layout) -> Trainer:
+    """The parts of ``train_step``, after checking that ``config`` fits ``env`` and the devices."""
+    devices = layout.num_devices
+    capacity = buffer_episodes if buffer_episodes is not None else buffer_capacity(env, config, devices)[0]
+    if error := num_envs_error(config.num_envs, devices):
+        raise ValueError(error)
+    if (capacity // 2) % devices:
+        raise ValueError(f"the model buffer's {capacity // 2} episode pairs do not split evenly over {devices} devices")
+    transitions = config.num_envs * env.episode_length
+    if transitions % config.ppo.minibatches:
+        raise ValueError(
+            f"num_envs * episode_length = {transitions} must be divisible by "
+            f"ppo.minibatches = {config.ppo.minibatches}"
+        )
+    model = make_model(env, config)
+    method = rewards.method(config.method)
+    model_optimizer = make_model_optimizer(config)
+    # Both episodes of the first model_random_pairs pairs (see TrainConfig); none by default.
+    pair_is_random = np.arange(config.num_envs // 2) < (config.model_random_pairs if method.learns_policy else 0)
+    return Trainer(
+        env=env, config=config, method=method, model=model, collect=make_collect(env, config, layout=layout),
+        policy_optimizer=ppo.make_optimizer(config.ppo), model_optimizer=model_optimizer,
+        model_update=make_model_update(model, config, model_optimizer, layout), layout=layout, capacity=capacity,
+        random_envs=jnp.asarray(np.tile(pair_is_random, 2)) if pair_is_random.any() else None,
+        last_step=(jnp.arange(env.episode_length) == env.episode_length - 1)[:, None],
+    )
+
+
+def init_state(t: Trainer, key: jax.Array) -> TrainState:
+    """A fresh run: new policy, value and model nets, empty statistics and buffer."""
+    env, config = t.env, t.config
+    k_policy, k_model, k_rng = jax.random.split(key, 3)
+    policy = ppo.init_params(k_policy, config.ppo, policy_input_size(env, config), env.action_size)
+    model_params = t.model.init_params(k_model)
+    return t.layout.state(TrainState(
+        policy=policy,
+        policy_opt=t.policy_optimizer.init(policy),
+        model=model_params,
+        model_opt=t.model_optimizer.init(model_params.nets),
+        obs_stats=RunningStats.create(env.obs_size),
+        return_stats=RunningStats.create(),
+        buffer=EpisodeBuffer.create(t.capacity // 2, env.episode_length, env.obs_size, env.action_size),
+        rng=k_rng,
+        iteration=jnp.zeros((), jnp.int32),
+        nonfinite_episodes=jnp.zeros((), jnp.int32),
+    ))
+
+
+def reward_terms(method: rewards.Method, r: Rollout, weights: rewards.RewardWeights) -> rewards.RewardTerms:
+    """Line 13: each step's reward of ``method`` (Eqs. 4-5), split into signal and costs."""
+    return method.reward_terms(r.eps_pre, r.eps_post, r.task_reward, r.control_cost, r.contact_cost, weights)
+
+
+def policy_update(t: Trainer, ts: TrainState, r: Rollout, reward: jax.Array, valid: jax.Array, key: jax.Array):
+    """Line 16: PPO on this iteration's episodes -> ((policy, policy_opt, return_stats), info).
+    Nothing of the policy learns in the model-only warm-up (not the value net, nor the
+    return statistics), so the warm-up is the same for every method. Under jax.vmap the
+    cond is a select that computes both branches."""
+    config = t.config
+    learner = (ts.policy, ts.policy_opt, ts.return_stats)
+    if not t.method.learns_policy:
+        return learner, {}
+    trajectories = ppo.Trajectories(
+        inputs=r.policy_inputs, actions=r.unit_actions, log_probs=r.log_probs, rewards=reward,
+        terminal=r.done | t.last_step,
+        weights=jnp.broadcast_to(valid[None].astype(jnp.float32), reward.shape),
+    )
+
+    def learn(learner):
+        clip = config.clip_at(ts.iteration)
+        entropy_scale = clip / config.ppo.clip if config.ppo.clip > 0 else 1.0
+        *learner, info = ppo.learn(*learner, trajectories, key, config.ppo, t.policy_optimizer, clip,
+                                   entropy_scale, config.reward_normalization, t.layout.split)
+        return tuple(learner), {**info, "clip": clip}
+
+    def frozen(learner):
+        return learner, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(learn, learner)[1])
+
+    return jax.lax.cond(ts.iteration >= config.model_warmup, learn, frozen, learner)
+
+
+def remember_episodes(t: Trainer, ts: TrainState, r: Rollout, valid: jax.Array) -> tuple[bkf.ModelParams, EpisodeBuffer]:
+    """The finite episodes join the model's input statistics, and their pairs (both
+    episodes finite) the replay buffer."""
+    episodes_obs, episodes_actions = jnp.swapaxes(r.obs, 0, 1), jnp.swapaxes(r.actions, 0, 1)
+    model_params = t.model.update_stats(ts.model, episodes_obs, episodes_actions, valid)
+    as_pairs = lambda x: jnp.swapaxes(x.reshape((2, -1) + x.shape[1:]), 0, 1)  # noqa: E731
+    buffer = ts.buffer.push(as_pairs(episodes_obs), as_pairs(episodes_actions), valid[:t.half] & valid[t.half:])
+    return model_params, buffer
 
 
 def buffer_capacity(env: Any, config: TrainConfig, num_devices: int = 1) -> tuple[int, str | None]:
@@ -155,123 +321,3 @@ def iteration_metrics(
         nonfinite_episodes=num_masked,
         **terms.cost_shares(jnp.broadcast_to(policy_valid[None], reward.shape)),
     )
-
-
-def make_train(
-    env: Any, config: TrainConfig, buffer_episodes: int | None = None, donate_state: bool = True,
-    mesh: jax.sharding.Mesh | None = None,
-) -> tuple[Callable[[jax.Array], TrainState], Callable[[TrainState], tuple[TrainState, dict]]]:
-    """Build the jitted ``init_fn(key) -> TrainState`` and ``train_step(ts) -> (ts, metrics)``.
-
-    ``buffer_episodes`` overrides the device-fitted capacity (``buffer_capacity``).
-    ``mesh`` (axis "envs", ``domcur_jax.sharding.make_mesh``) splits the episodes, the
-    learning batches and the model buffer over its devices; the result is the
-    single-device one up to float summation order (docs/architecture.md, "Several devices").
-    With ``donate_state`` (the default) train_step donates its input state to XLA, so the
-    new state is written into the old one's memory instead of copying the model buffer
-    every call; the state passed in is then deleted (write ``ts, m = train_step(ts)``).
-    Pass ``donate_state=False`` to call train_step more than once on the same state.
-    Under an outer ``jax.jit``/``jax.vmap`` the donation is the outer function's choice.
-    """
-    model = make_model(env, config)
-    method = rewards.method(config.method)
-    layout = Layout(mesh)
-    devices = layout.num_devices
-    capacity = buffer_episodes if buffer_episodes is not None else buffer_capacity(env, config, devices)[0]
-    if error := num_envs_error(config.num_envs, devices):
-        raise ValueError(error)
-    if (capacity // 2) % devices:
-        raise ValueError(f"the model buffer's {capacity // 2} episode pairs do not split evenly over {devices} devices")
-    transitions = config.num_envs * env.episode_length
-    if transitions % config.ppo.minibatches:
-        raise ValueError(
-            f"num_envs * episode_length = {transitions} must be divisible by "
-            f"ppo.minibatches = {config.ppo.minibatches}"
-        )
-    collect = make_collect(env, config, layout=layout)
-    policy_optimizer = ppo.make_optimizer(config.ppo)
-    model_optimizer = make_model_optimizer(config)
-    model_update = make_model_update(model, config, model_optimizer, layout)
-    input_size = policy_input_size(env, config)
-    half = config.num_envs // 2
-    # Both episodes of the first model_random_pairs pairs (see TrainConfig); none by default.
-    pair_is_random = np.arange(half) < (config.model_random_pairs if method.learns_policy else 0)
-    random_envs = jnp.asarray(np.tile(pair_is_random, 2)) if pair_is_random.any() else None
-    last_step = (jnp.arange(env.episode_length) == env.episode_length - 1)[:, None]
-
-    def init_fn(key: jax.Array) -> TrainState:
-        k_policy, k_model, k_rng = jax.random.split(key, 3)
-        policy = ppo.init_params(k_policy, config.ppo, input_size, env.action_size)
-        model_params = model.init_params(k_model)
-        return layout.state(TrainState(
-            policy=policy,
-            policy_opt=policy_optimizer.init(policy),
-            model=model_params,
-            model_opt=model_optimizer.init(model_params.nets),
-            obs_stats=RunningStats.create(env.obs_size),
-            return_stats=RunningStats.create(),
-            buffer=EpisodeBuffer.create(capacity // 2, env.episode_length, env.obs_size, env.action_size),
-            rng=k_rng,
-            iteration=jnp.zeros((), jnp.int32),
-            nonfinite_episodes=jnp.zeros((), jnp.int32),
-        ))
-
-    def reward_terms(r: Rollout) -> rewards.RewardTerms:
-        return method.reward_terms(r.eps_pre, r.eps_post, r.task_reward, r.control_cost, r.contact_cost,
-                                   config.reward_weights)
-
-    def policy_update(ts: TrainState, r: Rollout, reward: jax.Array, valid: jax.Array, key: jax.Array):
-        """PPO on this iteration's episodes; nothing of the policy learns in the model-only
-        warm-up (not the value net, nor the return statistics), so the warm-up is the same
-        for every method. Under jax.vmap the cond is a select that computes both branches."""
-        learner = (ts.policy, ts.policy_opt, ts.return_stats)
-        if not method.learns_policy:
-            return learner, {}
-        trajectories = ppo.Trajectories(
-            inputs=r.policy_inputs, actions=r.unit_actions, log_probs=r.log_probs, rewards=reward,
-            terminal=r.done | last_step,
-            weights=jnp.broadcast_to(valid[None].astype(jnp.float32), reward.shape),
-        )
-
-        def learn(learner):
-            clip = config.clip_at(ts.iteration)
-            entropy_scale = clip / config.ppo.clip if config.ppo.clip > 0 else 1.0
-            *learner, info = ppo.learn(*learner, trajectories, key, config.ppo, policy_optimizer, clip,
-                                       entropy_scale, config.reward_normalization, layout.split)
-            return tuple(learner), {**info, "clip": clip}
-
-        def frozen(learner):
-            return learner, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(learn, learner)[1])
-
-        return jax.lax.cond(ts.iteration >= config.model_warmup, learn, frozen, learner)
-
-    def train_step(ts: TrainState) -> tuple[TrainState, dict]:
-        rng, k_xi, k_collect, k_policy, k_model = jax.random.split(ts.rng, 5)
-        # Line 4: one xi per pair of episodes (env i and i + num_envs/2: the model's
-        # context and target episodes).
-        xi = jnp.tile(jax.vmap(env.sample_domain)(jax.random.split(k_xi, half)), (2, 1))
-        # Lines 5-15: reset, then step with pre/post-update errors and belief updates.
-        rollout, valid = mask_nonfinite(collect(ts, k_collect, xi, random_envs))
-        policy_valid = valid if random_envs is None else valid & ~random_envs  # the policy's own episodes
-        terms = reward_terms(rollout)  # line 13: r = lambda r_cur - costs
-        reward = jnp.where(valid[None], terms.total, 0.0)
-        (policy, policy_opt, return_stats), ppo_info = policy_update(ts, rollout, reward, policy_valid, k_policy)  # 16
-        # Line 17: the episodes join the model's statistics and buffer, then the model trains.
-        episodes_obs, episodes_actions = jnp.swapaxes(rollout.obs, 0, 1), jnp.swapaxes(rollout.actions, 0, 1)
-        model_params = model.update_stats(ts.model, episodes_obs, episodes_actions, valid)
-        as_pairs = lambda x: jnp.swapaxes(x.reshape((2, -1) + x.shape[1:]), 0, 1)  # noqa: E731
-        buffer = ts.buffer.push(as_pairs(episodes_obs), as_pairs(episodes_actions), valid[:half] & valid[half:])
-        nets, model_opt, model_loss = model_update(
-            model_params.nets, ts.model_opt, model_params.stats, buffer, ts.iteration, k_model
-        )
-        num_masked = config.num_envs - jnp.sum(valid).astype(jnp.int32)
-        new_ts = TrainState(
-            policy=policy, policy_opt=policy_opt, model=model_params.replace(nets=nets), model_opt=model_opt,
-            obs_stats=ts.obs_stats.merge(rollout.obs[:-1], jnp.broadcast_to(policy_valid[None], reward.shape)),
-            return_stats=return_stats, buffer=buffer, rng=rng, iteration=ts.iteration + 1,
-            nonfinite_episodes=ts.nonfinite_episodes + num_masked,
-        )
-        metrics = iteration_metrics(rollout, terms, reward, policy_valid, model_loss, num_masked)
-        return layout.state(new_ts), {**ppo_info, **metrics}
-
-    return jax.jit(init_fn), jax.jit(train_step, donate_argnums=0 if donate_state else ())
