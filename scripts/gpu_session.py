@@ -9,8 +9,9 @@ it ends (small JSON, figures and lean policy exports; never full checkpoints):
   findbox_train  the findbox gpu preset for seeds 0-3 as one vmapped train_step with
                  --deterministic (lean run directories), then findbox_seeds_gpu.json's rows ("run": 1)
   findbox_repeat the same command again into a new folder: rows with "run": 2, to compare
-  findbox_eval   Tables I and II of findbox on seed 0's domain-curiosity policy, from this
-                 session's findbox_train or from ``--policies`` (an unpacked findbox_train)
+  findbox_eval   Tables I and II of findbox over 2 evaluation seeds on seed 0's domain-curiosity
+                 policy, from this session's findbox_train or from ``--policies`` (an unpacked
+                 findbox_train)
   peers          benchmarks.peers: findbox at 2048 envs, spots at 4096 and 16384; Brax's PPO
                  with episode-length unrolls and with 10-step unrolls at the same gradient work
   profile        benchmarks.profile_step: a jax.profiler trace of the train_step (PPO phase,
@@ -101,13 +102,13 @@ class Context:
 
 
 GPU = Sizes(
-    expected_s={"findbox_train": 540, "findbox_repeat": 540, "findbox_eval": 300, "peers": 420, "profile": 420,
+    expected_s={"findbox_train": 540, "findbox_repeat": 540, "findbox_eval": 480, "peers": 420, "profile": 420,
                 "findbox_grid": 560, "spots_grid": 560, **dict.fromkeys(FETCHSLIDE_TRAIN_STEPS, 480), "fetchslide": 540, "spots": 480, "findbox_probe": 240,
                 "env_throughput": 280},  # on one H100 or H200
 
     seeds=("0", "1", "2", "3"),
     findbox_train=("--preset", "gpu"),
-    findbox_eval=("--preset", "gpu", "--episodes", "2000", "--evaluator-steps", "1500"),
+    findbox_eval=("--preset", "gpu", "--seeds", "2", "--episodes", "2000", "--evaluator-steps", "1500"),
     peers_findbox=("--num-envs", "2048"),
     peers_spots=("--num-envs", "4096", "16384"),
     profile_spots=("--num-envs", "4096", "--warmup", "2", "--iterations", "3"),
@@ -126,7 +127,7 @@ SMOKE = Sizes(
     seeds=("0", "1"),
     findbox_train=("--preset", "cpu", "--iterations", "2", "--num-envs", "4", "--eval-episodes", "2",
                    "--eval-steps", "5"),
-    findbox_eval=("--preset", "cpu", "--episodes", "10", "--evaluator-steps", "2", "--episode-length", "20"),
+    findbox_eval=("--preset", "cpu", "--seeds", "1", "--episodes", "10", "--evaluator-steps", "2", "--episode-length", "20"),
     peers_findbox=("--preset", "cpu", "--num-envs", "4", "--quick"),
     peers_spots=("--preset", "cpu", "--num-envs", "8", "--quick"),
     profile_spots=("--preset", "cpu", "--num-envs", "8", "--warmup", "1", "--iterations", "2"),
@@ -197,7 +198,7 @@ def findbox_eval(out: Path, left: float, ctx: Context) -> None:
         (out / "log.txt").write_text("[session] no findbox policies: run findbox_train first or pass --policies\n")
         return
     run(python("-m", "experiments.evaluate", "--env", "findbox", *ctx.sizes.findbox_eval, "--runs", str(runs / "seed0"),
-               "--seeds", "1", "--collectors", "random", "random_reach", "domain_curiosity", "box_reach",
+               "--collectors", "random", "random_reach", "domain_curiosity", "box_reach",
                "--out", str(out / "evaluation")), out / "log.txt", left - 20)
 
 

@@ -149,16 +149,19 @@ def _findbox(name: str) -> Preset:
                        "(NVIDIA H200, 2026-12-22)",
             },
         )
+    # The cpu preset x4 by the size rule (benchmarks/variants/findbox_gpu_rule.json): 4x the
+    # episodes, buffer and PPO minibatches (8 episodes each); r_cur floored at 0, since a belief
+    # update that worsens a contact's prediction made touching the box a coin flip of +-1e6
+    # (docs/tuning.md#findbox).
+    cpu = _findbox("cpu").train
     return Preset(
         "gpu",
-        TrainConfig(num_envs=512, clip_ramp=30, ppo=PPOConfig(minibatches=8, noise_exponent=1.0),
-                    **{**common, "model": dataclasses.replace(model, batch_pairs=128)}),
-        iterations=120,
-        description="GPU run: 512 parallel episodes x 120 iterations",
+        dataclasses.replace(cpu, num_envs=4 * cpu.num_envs, buffer_episodes=4 * cpu.buffer_episodes,
+                            ppo=dataclasses.replace(cpu.ppo, minibatches=4 * cpu.ppo.minibatches),
+                            model=dataclasses.replace(model, max_steps_per_pass=None), r_cur_min=0.0),
+        iterations=180,
+        description="GPU run: the cpu preset x4 (128 parallel episodes x 180 iterations), r_cur >= 0",
         env_overrides=FINDBOX_START,
-        measured={"gpu": "the box touched in 63 / 77 / 87 / 87 % of evaluation episodes, seeds 0-3, against "
-                         "random actions' 7-12 %; another run of the same seeds 56 / 43 / 54 / 91 % "
-                         "(NVIDIA H100, 2026-12-21)"},
     )
 
 
