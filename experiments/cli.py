@@ -17,6 +17,9 @@ import threading
 from pathlib import Path
 from typing import Any, Callable, NoReturn
 
+import envs
+from domcur_jax import xla_cpu, xla_flags
+
 USAGE_ERROR = 2
 INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a Ctrl-C'd command
 WRITE_FAILED = 74  # EX_IOERR of sysexits.h: an output file could not be written
@@ -194,9 +197,6 @@ def prepare_backend(env_name: str | None, deterministic: bool = False) -> None:
     """Before JAX starts: XLA's deterministic operations if asked (``domcur_jax.xla_flags``;
     a UsageError if XLA_FLAGS turns them off) and the XLA:CPU flags MJX physics needs
     (``domcur_jax.xla_cpu``)."""
-    import envs
-    from domcur_jax import xla_cpu, xla_flags
-
     if deterministic:
         try:
             xla_flags.use_deterministic_flags()
