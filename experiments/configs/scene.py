@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-
+import envs
 from domcur_jax.ppo import PPOConfig
 from domcur_jax.config import ModelConfig, TrainConfig
 from envs.scene_spec import SceneError, read_toml
@@ -55,8 +55,6 @@ def _table(raw: dict, section: str, name: str, path: Path) -> dict:
 def get(scene_path: str | Path, preset: str = "auto") -> Preset:
     """The preset of the scene file ``scene_path``; its environment is built once, so a bad
     scene raises here (SceneError / ValueError, one line)."""
-    import envs
-
     path = Path(scene_path).resolve()
     name = _resolve_size(preset)
     raw = read_toml(path)
