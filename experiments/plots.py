@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import jax
 import matplotlib
 
 matplotlib.use("Agg")
@@ -59,8 +60,6 @@ def findbox_ee_paths(env: Any, rollout: Any, path: str | Path, count: int = 5, t
     """End-effector (tool centre point) paths of ``count`` episodes seen from above, each
     with its box's outline in the same colour and a cross where it first touched the box
     (the paper's Fig. 3 view)."""
-    import jax
-
     obs = np.asarray(rollout.obs)[:, :count]  # (T+1, n, 14)
     ee = np.asarray(jax.vmap(jax.vmap(env.ee_position_at))(obs[..., :7]))  # (T+1, n, 3)
     xi = np.asarray(rollout.xi)[:count]
@@ -91,7 +90,7 @@ def findbox_ee_paths(env: Any, rollout: Any, path: str | Path, count: int = 5, t
 
 def fetchslide_puck_paths(env: Any, rollout: Any, path: str | Path, count: int = 5, title: str = "") -> Path:
     """Puck (solid) and gripper (dashed) paths of ``count`` episodes on the table, from above."""
-    from envs import fetch_slide
+    from envs import fetch_slide  # imports mujoco, which reads MUJOCO_GL: not at a tool's start
 
     obs = np.asarray(rollout.obs)[:, :count]
     puck = obs[..., fetch_slide.PUCK_POS]

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs import fetch_slide
+from domcur_jax.evaluation import box_fit
 
 
 def spots_summary(env: Any, rollout: Any) -> dict[str, Any]:
@@ -58,8 +58,7 @@ def findbox_summary(env: Any, rollout: Any) -> dict[str, Any]:
     and ``box_top_touched_fraction`` (the top is not an edge: it pins xi to the box's square);
     ``mean_box_contact_steps`` / ``median_box_contact_steps`` per episode.
     """
-    from domcur_jax.evaluation import box_fit
-    from envs.panda_findbox import NUM_JOINTS
+    from envs.panda_findbox import NUM_JOINTS  # imports mujoco, which reads MUJOCO_GL: not at a tool's start
 
     box_force = np.asarray(rollout.info["box_contact_force"])  # (T, B)
     first = first_true_step(box_force > 0)
@@ -93,6 +92,8 @@ def fetchslide_summary(env: Any, rollout: Any) -> dict[str, Any]:
     """Puck statistics: ``puck_moved_fraction``, the fraction of episodes in which the puck
     got more than ``fetch_slide.PUCK_MOVED_TOL`` (x, y) from its start at some step, the
     mean 1-based step at which it first did, and the mean final (x, y) displacement."""
+    from envs import fetch_slide  # imports mujoco, which reads MUJOCO_GL: not at a tool's start
+
     puck = np.asarray(rollout.obs[..., fetch_slide.PUCK_POS])  # (T+1, B, 3)
     displacement = np.linalg.norm(puck[1:, :, :2] - puck[:1, :, :2], axis=-1)  # (T, B)
     first = first_true_step(displacement > fetch_slide.PUCK_MOVED_TOL)
