@@ -11,13 +11,16 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+import jax
+
+import envs
+from domcur_jax import checkpoint
+from domcur_jax.config import ModelConfig, TrainConfig
+from domcur_jax.ppo import PPOConfig
+from domcur_jax.train import TrainState, buffer_capacity, make_train
 from experiments.cli import UsageError
-
-if TYPE_CHECKING:
-    from domcur_jax.config import TrainConfig
-    from domcur_jax.train import TrainState
 
 CONFIG_FILE = "config.json"
 SEEDS_FILE = "seeds.json"  # marks a directory of per-seed runs trained together
@@ -48,9 +51,6 @@ def _json_normal(x: Any) -> Any:
 
 def train_config_from_record(record: dict) -> TrainConfig:
     """Rebuild the TrainConfig that experiments.run saved (``config.json["train"]``)."""
-    from domcur_jax.config import ModelConfig, TrainConfig
-    from domcur_jax.ppo import PPOConfig
-
     tuples = lambda d: {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}  # noqa: E731
     record = dict(record)
     ppo = PPOConfig(**tuples(record.pop("ppo")))
@@ -78,8 +78,6 @@ def read_run(path: Path, env_name: str, env_overrides: dict, allowed_methods: tu
              flag: str = "--runs") -> TrainedRun:
     """Check a run directory (config.json, env, method, env set-up, a checkpoint); load nothing.
     ``TrainedRun.record`` is its config.json."""
-    from domcur_jax import checkpoint
-
     saved = read_record(path, flag)
     run_env, method = saved["env"], saved["method"]
     if run_env != env_name:
@@ -102,12 +100,6 @@ def read_run(path: Path, env_name: str, env_overrides: dict, allowed_methods: tu
 
 def load_policy(run: TrainedRun, env_name: str, env_overrides: dict) -> TrainedRun:
     """Restore the run's latest TrainState into ``run.ts`` (raises domcur_jax.checkpoint.CheckpointError)."""
-    import jax
-
-    import envs
-    from domcur_jax import checkpoint
-    from domcur_jax.train import buffer_capacity, make_train
-
     env = envs.make(env_name, **env_overrides)
     ckpt_dir = checkpoint.trained_state_dir(run.path)  # full checkpoints, or else the lean policy export
     step = checkpoint.latest_step(ckpt_dir)
