@@ -5,27 +5,23 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Callable, Sequence
 
+import jax
+import jax.numpy as jnp
+
 
 def seed_keys(seeds: Sequence[int]):
     """(len(seeds), 2) keys; row i is ``jax.random.PRNGKey(seeds[i])``, the key of ``--seed s``."""
-    import jax
-    import jax.numpy as jnp
-
     return jax.vmap(jax.random.PRNGKey)(jnp.asarray(list(seeds)))
 
 
 def batched(init_fn: Callable, train_step: Callable) -> tuple[Callable, Callable]:
     """``init(keys)`` and ``step(ts)`` over a leading seed axis: one compile for all seeds;
     the step donates its input state, as make_train's does."""
-    import jax
-
     return jax.jit(jax.vmap(init_fn)), jax.jit(jax.vmap(train_step), donate_argnums=0)
 
 
 def seed_slice(tree: Any, i: int) -> Any:
     """Seed ``i``'s part of a batched pytree (state, metrics or rollout)."""
-    import jax
-
     return jax.tree.map(lambda x: x[i], tree)
 
 
@@ -49,7 +45,4 @@ class SeedBatch:
 
     def join(self, trees: list) -> Any:
         """The runs' trees as the loop steps them (stacked along the seed axis)."""
-        import jax
-        import jax.numpy as jnp
-
         return jax.tree.map(lambda *xs: jnp.stack(xs), *trees) if self.is_batch else trees[0]
