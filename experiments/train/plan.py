@@ -10,11 +10,17 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import jax
+
+import envs
+from domcur_jax import checkpoint
+from domcur_jax.config import METHODS, TrainConfig
+from domcur_jax.sharding import num_envs_error
 from experiments.cli import UsageError, new_output_dir
+from experiments.configs import scene as scene_presets
 from experiments.run_dir import CONFIG_FILE, SEEDS_FILE, is_run_dir, is_seeds_dir, train_config_from_record
 
 if TYPE_CHECKING:
-    from domcur_jax.config import TrainConfig
     from experiments.configs.presets import Preset
 
 # Defaults of the flags that config.json records; None in the parser, so that --resume can
@@ -112,18 +118,12 @@ def plan_from_args(args: argparse.Namespace) -> RunPlan | SeedGroupPlan:
 
 
 def _hosts() -> int:
-    import jax
-
     return jax.process_count()
 
 
 def _devices(requested: int | None, num_envs: int) -> int:
     """The devices a run splits its episodes over: ``--devices`` or every visible one (of
     every host); num_envs must split evenly over them."""
-    import jax
-
-    from domcur_jax.sharding import num_envs_error
-
     visible = jax.device_count()
     if requested is not None and requested > visible:
         raise UsageError(f"--devices {requested}: only {visible} device(s) visible")
@@ -134,10 +134,6 @@ def _devices(requested: int | None, num_envs: int) -> int:
 
 
 def _plan_new(args: argparse.Namespace) -> RunPlan | SeedGroupPlan:
-    import envs
-    from domcur_jax.config import METHODS, TrainConfig
-    from experiments.configs import scene as scene_presets
-
     if not args.env:
         raise UsageError(f"--env is required; allowed: {', '.join(envs.names())}")
     env_name, method = args.env, _given(args, "method")
@@ -184,8 +180,6 @@ def _read_json(path: Path, what: str) -> dict:
 
 def _saved_run(out: Path) -> RunPlan:
     """The plan recorded in a run directory's config.json, to continue it."""
-    from experiments.configs import scene as scene_presets
-
     saved = _read_json(out / CONFIG_FILE, CONFIG_FILE)
     try:
         preset = scene_presets.preset_for(saved["env"], saved["preset"], saved.get("env_overrides", {}).get("scene"))
@@ -206,8 +200,6 @@ def _saved_run(out: Path) -> RunPlan:
 
 def _check_resume_flags(args: argparse.Namespace, runs: list[RunPlan], is_batch: bool) -> None:
     """Flags that would change a recorded setting are refused: a resumed run is the same run."""
-    from experiments.configs import scene as scene_presets
-
     run = runs[0]
     recorded = {
         "env": run.env_name, "method": run.method, "num_envs": run.train_config.num_envs,
@@ -248,8 +240,6 @@ def _is_finished(run: RunPlan) -> bool:
 
 
 def _plan_resume(args: argparse.Namespace) -> RunPlan | SeedGroupPlan:
-    from domcur_jax import checkpoint
-
     if args.out:
         raise UsageError("--resume DIR continues DIR; do not combine it with --out")
     out = Path(args.resume)
