@@ -25,10 +25,11 @@ def test_presets_build_their_environment_and_config(env_name, preset_name):
 
 
 # Sec. IV of the paper: pi(a|s) with Gaussian (white) exploration, Eq. 6 with context and
-# targets disjoint, 4 model epochs per policy update, a 25 000-episode buffer, lambda = 1e4.
+# targets disjoint, 4 model epochs per policy update, a 25 000-episode buffer, lambda = 1e4,
+# r_cur = eps_pre - eps_post unbounded.
 PAPER = {"policy_input": "state", "ppo.noise_exponent": 0.0, "model.context": "pair",
          "model.causal_window": None, "model_epochs": 4, "model_warmup_epochs": None,
-         "buffer_episodes": 25_000, "curiosity_lambda": 1e4, "model_random_fraction": 0.0}
+         "buffer_episodes": 25_000, "curiosity_lambda": 1e4, "model_random_fraction": 0.0, "r_cur_min": None}
 
 
 def _field(config: TrainConfig, dotted: str):

@@ -58,7 +58,7 @@ def paper_config(train: TrainConfig) -> TrainConfig:
     """``train`` with every setting the paper states (Sec. III-IV, Algorithm 1) put back:
     pi(a|s) with white Gaussian exploration, Eq. 6 with disjoint context and targets (two
     episodes of one xi), 4 model epochs every iteration, a 25 000-episode model buffer and
-    lambda = 1e4 with the control (and contact) cost. The paper names a model-only
+    lambda = 1e4 with the control (and contact) cost, r_cur unbounded. The paper names a model-only
     curriculum in "the early phases" but not its length: ``train``'s, cut to the library
     defaults (20 model-only iterations, a 50-iteration clip ramp) where longer. Sizes,
     networks, learning rates, cost coefficients and the prediction head (not stated) stay
@@ -68,7 +68,7 @@ def paper_config(train: TrainConfig) -> TrainConfig:
         train, policy_input="state", ppo=dataclasses.replace(train.ppo, noise_exponent=0.0),
         model=dataclasses.replace(train.model, context="pair", causal_window=None),
         model_epochs=4, model_warmup_epochs=None, buffer_episodes=25_000, curiosity_lambda=1e4,
-        model_random_fraction=0.0, model_warmup=min(train.model_warmup, defaults.model_warmup),
+        model_random_fraction=0.0, r_cur_min=None, model_warmup=min(train.model_warmup, defaults.model_warmup),
         clip_ramp=min(train.clip_ramp, defaults.clip_ramp),
     )
 
@@ -126,12 +126,13 @@ def _findbox(name: str) -> Preset:
     # not explain): a first box contact pays a fifth to a third of its surprise and free
     # motion next to nothing; with the pair loss a first contact paid ~0 (docs/tuning.md#findbox,
     # benchmarks/HISTORY.md#findbox-model-probe). The belief in the policy input and pink
-    # exploration noise, as for spots.
+    # exploration noise, as for spots. r_cur floored at 0: a belief update that worsens a
+    # contact's prediction made touching the box a coin flip of +-1e6 (docs/tuning.md#findbox).
     model = ModelConfig(hidden=(128, 128), latent_size=8, learning_rate=1e-3, batch_pairs=32, prediction="mlp",
                         context="causal", causal_window=1, target="residual")
     common = dict(model=model, contact_cost_coef=FINDBOX_CONTACT_COST, control_cost_coef=1e-3,
                   random_action_std=2.5, policy_input="state_belief", model_warmup=20, model_epochs=8,
-                  model_warmup_epochs=16)
+                  model_warmup_epochs=16, r_cur_min=0.0)
     if name == "cpu":
         return Preset(
             "cpu",
@@ -142,25 +143,20 @@ def _findbox(name: str) -> Preset:
                         "scale needs a GPU)",
             env_overrides=FINDBOX_START,
             measured={
-                "cpu": "the box touched in 68 % of evaluation episodes against random actions' 10 %, "
-                       "seed 0 (2 cores, 2026-12-22; 93 % on 2026-12-18, before a change of float "
-                       "rounding only: the figure spreads widely over seeds)",
-                "gpu": "the box touched in 80 / 55 / 60 / 35 % of evaluation episodes, seeds 0-3 "
-                       "(NVIDIA H200, 2026-12-22)",
+                "cpu": "the box touched in 91 / 91 % of evaluation episodes, seeds 0 and 1 trained "
+                       "together (2 cores, 2026-12-22; random actions touch it in about 10 %)",
             },
         )
     # The cpu preset x4 by the size rule (benchmarks/variants/findbox_gpu_rule.json): 4x the
-    # episodes, buffer and PPO minibatches (8 episodes each); r_cur floored at 0, since a belief
-    # update that worsens a contact's prediction made touching the box a coin flip of +-1e6
-    # (docs/tuning.md#findbox).
+    # episodes, buffer and PPO minibatches (8 episodes each).
     cpu = _findbox("cpu").train
     return Preset(
         "gpu",
         dataclasses.replace(cpu, num_envs=4 * cpu.num_envs, buffer_episodes=4 * cpu.buffer_episodes,
                             ppo=dataclasses.replace(cpu.ppo, minibatches=4 * cpu.ppo.minibatches),
-                            model=dataclasses.replace(model, max_steps_per_pass=None), r_cur_min=0.0),
+                            model=dataclasses.replace(model, max_steps_per_pass=None)),
         iterations=180,
-        description="GPU run: the cpu preset x4 (128 parallel episodes x 180 iterations), r_cur >= 0",
+        description="GPU run: the cpu preset x4 (128 parallel episodes x 180 iterations)",
         env_overrides=FINDBOX_START,
     )
 
