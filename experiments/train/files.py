@@ -9,6 +9,11 @@ import traceback
 from pathlib import Path
 from typing import TYPE_CHECKING, Iterator, Sequence
 
+from tensorboardX import SummaryWriter
+
+from domcur_jax import checkpoint
+from domcur_jax.checkpoint import os_error
+from domcur_jax.distributed import is_primary
 from experiments.train.plan import RunPlan
 
 if TYPE_CHECKING:
@@ -37,8 +42,6 @@ def reason(error: OSError) -> str:
 def writing(what: str, path: Path, log: Path) -> Iterator[None]:
     """Turn an OSError behind a write into ``FailedWrite``; its traceback goes to ``log``
     (if even that can be written)."""
-    from domcur_jax.checkpoint import os_error
-
     try:
         yield
     except Exception as error:
@@ -118,10 +121,6 @@ class RunFiles:
     checkpoints (orbax writes each process's shards)."""
 
     def __init__(self, plan: RunPlan, steps_per_iteration: int, start: int):
-        from tensorboardX import SummaryWriter
-
-        from domcur_jax.distributed import is_primary
-
         self.plan = plan
         self.steps_per_iteration = steps_per_iteration
         metrics_path = plan.out / "metrics.jsonl"
@@ -167,8 +166,6 @@ class RunFiles:
             self.save(ts)
 
     def save(self, ts: TrainState) -> None:
-        from domcur_jax import checkpoint
-
         if self.plan.checkpoint_every:
             step = int(ts.iteration)
             with writing("the checkpoint", self.checkpoints / str(step), self.error_log):
@@ -179,8 +176,6 @@ class RunFiles:
 
     def finish(self, ts: TrainState) -> None:
         """The final full checkpoint (unless --checkpoint-every 0) and the policy export."""
-        from domcur_jax import checkpoint
-
         self.save(ts)
         policy = self.plan.out / "policy"
         with writing("the policy export", policy / str(int(ts.iteration)), self.error_log):
