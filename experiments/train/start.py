@@ -6,13 +6,17 @@ import dataclasses
 import json
 from typing import TYPE_CHECKING
 
+import jax
+import jax.numpy as jnp
+
+from domcur_jax import checkpoint, xla_flags
 from domcur_jax.distributed import is_primary
+from domcur_jax.train import TrainState, buffer_capacity
 from experiments.cli import UsageError
 from experiments.train.files import write_atomically
 from experiments.train.plan import RunPlan
 
 if TYPE_CHECKING:
-    from domcur_jax.train import TrainState
     from envs.base import Env
 
 
@@ -34,10 +38,6 @@ class WarmStart:
 def config_record(plan: RunPlan) -> dict:
     """What config.json records of a new run: its settings, backend, devices and whether XLA's
     deterministic operations are on (``domcur_jax.xla_flags``: --deterministic or the user's XLA_FLAGS)."""
-    import jax
-
-    from domcur_jax import xla_flags
-
     record = {
         "env": plan.env_name, "preset": plan.preset_name, "method": plan.method,
         "seed": plan.seed, "iterations": plan.iterations,
@@ -57,8 +57,6 @@ def config_record(plan: RunPlan) -> dict:
 def _restore(plan: RunPlan, fresh: TrainState) -> TrainState:
     """The run's newest intact checkpoint; newer unreadable ones are named and set aside
     (moved, not deleted) so that their iterations can be saved anew."""
-    from domcur_jax import checkpoint
-
     directory = plan.out / "checkpoints"
     if is_primary():
         for partial in checkpoint.remove_partial(directory):  # left by a failed or killed save
@@ -76,11 +74,6 @@ def _restore(plan: RunPlan, fresh: TrainState) -> TrainState:
 def start_state(plan: RunPlan, fresh: TrainState, warm_start: WarmStart | None) -> TrainState:
     """The state a run starts from: its checkpoint (resume), a warm start, or ``fresh``;
     writes config.json for a new run (and the extended length for a resumed one)."""
-    import jax
-    import jax.numpy as jnp
-
-    from domcur_jax import checkpoint
-
     plan.out.mkdir(parents=True, exist_ok=True)
     if plan.resume:
         record = json.loads((plan.out / "config.json").read_text())
@@ -103,9 +96,6 @@ def start_state(plan: RunPlan, fresh: TrainState, warm_start: WarmStart | None) 
 def buffer_episodes(plan: RunPlan, env: Env) -> int:
     """The model buffer's capacity: a resumed run's from its checkpoint (so that it restores
     on another device count too), a new run's fitted to the memory of its devices."""
-    from domcur_jax import checkpoint
-    from domcur_jax.train import buffer_capacity
-
     directory = plan.out / "checkpoints"
     saved = checkpoint.buffer_episodes(directory, checkpoint.latest_step(directory)) if plan.resume else None
     if saved is None:
