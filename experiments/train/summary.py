@@ -11,7 +11,15 @@ from __future__ import annotations
 import json
 from typing import TYPE_CHECKING, Any, Callable
 
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from domcur_jax import rewards
+from domcur_jax.collect import make_collect
 from domcur_jax.distributed import is_primary
+from experiments import plots
+from experiments.summaries import SUMMARIES
 from experiments.train.files import RunFiles, keep_earlier_results, read_metrics
 from experiments.train.plan import RunPlan
 
@@ -31,8 +39,6 @@ KEY_FIGURES = {"spots": "all_spots_fraction", "findbox": "box_touched_fraction",
 
 def evaluation_key(seed: int):
     """The key of seed ``seed``'s evaluation episodes (summary.json's)."""
-    import jax
-
     return jax.random.fold_in(jax.random.PRNGKey(seed), EVAL_KEY_FOLD)
 
 
@@ -46,10 +52,6 @@ def evaluation_collect(env: Env, config: TrainConfig, episodes: int, record: Cal
     """jitted ``collect(ts, key) -> Rollout`` of ``episodes`` evaluation episodes of ``env``
     (the evaluation env); ``record`` as in ``domcur_jax.collect.make_collect``;
     ``out_shardings`` (e.g. replicated over a mesh) as in ``jax.jit``."""
-    import jax
-
-    from domcur_jax.collect import make_collect
-
     return jax.jit(make_collect(env, config, episodes, record=record), out_shardings=out_shardings)
 
 
@@ -66,13 +68,6 @@ def summarise(plan: RunPlan, env: Env, collect: Callable, ts: TrainState, files:
               random_collect: Callable) -> dict:
     """Evaluate one run's policy on fresh episodes, beside the random collector on the same
     xi draws; writes summary.json, the figure and the learning curves."""
-    import jax.numpy as jnp
-    import numpy as np
-
-    from domcur_jax import rewards
-    from experiments import plots
-    from experiments.summaries import SUMMARIES
-
     eval_key = evaluation_key(plan.seed)
     rollout = collect(ts, eval_key)
     c = plan.train_config
