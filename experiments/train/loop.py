@@ -8,8 +8,16 @@ import json
 import time
 from typing import TYPE_CHECKING, Callable
 
+import jax
+from jax.experimental import multihost_utils
+from tqdm import tqdm
+
+import envs
+from domcur_jax import checkpoint, compilation_cache, sharding
 from domcur_jax.distributed import is_primary
+from domcur_jax.train import make_train
 from experiments.cli import StopRequest, Stopped, UsageError, WriteFailed
+from experiments.configs import presets
 from experiments.run_dir import SEEDS_FILE
 from experiments.train.files import ERROR_LOG, FailedWrite, RunFiles, keep_earlier_results, writing
 from experiments.train.plan import RunPlan, SeedGroupPlan, runs_of
@@ -30,8 +38,6 @@ def _stop_message(plan: RunPlan | SeedGroupPlan, iteration: int, iterations: int
 
 def _write_failed_message(plan: RunPlan | SeedGroupPlan, failed: FailedWrite) -> str:
     """One line: what could not be written, where, why, what was kept and how to go on."""
-    from domcur_jax import checkpoint
-
     runs = runs_of(plan)
     run = next((r for r in runs if r.out == failed.path or r.out in failed.path.parents), runs[0])
     step, log = checkpoint.latest_step(run.out / "checkpoints"), run.out / ERROR_LOG
@@ -46,9 +52,6 @@ def _train(batch: SeedBatch, ts: TrainState, files: list[RunFiles], start: int, 
     """Iterations start+1..iterations, logged and checkpointed per run; returns the state
     and the last iteration done (< iterations when ``stop`` was requested: then every run
     was checkpointed there)."""
-    import jax
-    from tqdm import tqdm
-
     t0 = time.time()
     if start < iterations:
         print("[domcur-jax] compiling train_step (first call)...", flush=True)
@@ -109,18 +112,9 @@ def execute(plan: RunPlan | SeedGroupPlan, warm_start: WarmStart | None = None,
 
 def _execute(plan: RunPlan | SeedGroupPlan, warm_start: WarmStart | None,
              on_state: Callable[[TrainState], None] | None, stop: StopRequest | None) -> dict:
-    import jax
-
-    import envs
-    from domcur_jax import compilation_cache, sharding
-    from domcur_jax.train import make_train
-    from experiments.configs import presets
-
     runs = runs_of(plan)
     is_batch = isinstance(plan, SeedGroupPlan)
     if jax.process_count() > 1:  # every host has planned (checked the run directory) before any writes
-        from jax.experimental import multihost_utils
-
         multihost_utils.sync_global_devices("domcur-jax: planned")
     if warm_start is not None and (is_batch or plan.resume):
         raise ValueError("warm_start is for one new run")
