@@ -25,18 +25,19 @@ from __future__ import annotations
 import argparse
 import sys
 
+import envs
 from domcur_jax import distributed
+from domcur_jax.checkpoint import CheckpointError  # a mismatched checkpoint: one clear line (main)
+from domcur_jax.config import METHODS
 from experiments import collectors
 from experiments.cli import (DETERMINISTIC_HELP, USAGE_ERROR, ArgumentParser, UsageError, non_negative_int,
                              positive_int, run_main)
+from experiments.configs.presets import PRESET_NAMES
 from experiments.train.loop import execute
 from experiments.train.plan import DEFAULTS, plan_from_args
 
 
 def _help_epilog() -> str:
-    import envs
-    from domcur_jax.config import METHODS
-
     lines = [f"environments: {', '.join(envs.names())}", f"methods: {', '.join(METHODS)}",
              "collectors of `python -m experiments.evaluate --collectors`:"]
     lines += [f"  {env}: {', '.join(collectors.names(env))}" for env in sorted(collectors.REGISTRY)]
@@ -44,10 +45,6 @@ def _help_epilog() -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    import envs
-    from domcur_jax.config import METHODS
-    from experiments.configs.presets import PRESET_NAMES
-
     p = ArgumentParser(
         prog="python -m experiments.run",
         description="Train an exploration policy with domain curiosity (or a baseline) and evaluate it.",
@@ -83,8 +80,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from domcur_jax.checkpoint import CheckpointError  # a mismatched checkpoint: one clear line
-
     try:  # before anything touches a device
         joined = distributed.initialize()
     except ValueError as error:
