@@ -103,4 +103,5 @@ def test_a_preset_says_at_start_what_it_was_measured_to_do_or_that_it_has_not_ru
 def test_presets_that_have_not_run_on_a_backend_say_so():
     assert "has not been run on a GPU" in presets.get("fetchslide", "gpu").start_note("gpu")
     assert "has not been run" in presets.get("spots", "paper").start_note("cpu")
-    assert "as measured on a GPU" in presets.get("findbox", "cpu").start_note("gpu")
+    assert "as measured on a GPU" in presets.get("spots", "cpu").start_note("gpu")
+    assert "as measured on a CPU" in presets.get("findbox", "cpu").start_note("cpu")
