@@ -62,13 +62,12 @@ from __future__ import annotations
 import argparse
 
 from experiments.cli import DETERMINISTIC_HELP, ArgumentParser, positive_int, run_main
+from experiments.configs.presets import PRESET_NAMES
 from experiments.evaluate.evaluation import execute
 from experiments.evaluate.plan import plan_from_args
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from experiments.configs.presets import PRESET_NAMES
-
     p = ArgumentParser(
         prog="python -m experiments.evaluate",
         description="Collect data with every collector, train the xi identifier and the next-state model on it, "
