@@ -14,6 +14,7 @@ from tqdm import tqdm
 import envs
 from domcur_jax import compilation_cache
 from experiments import collectors as registry
+from experiments import plots
 from experiments.evaluate import tables
 from experiments.evaluate.plan import EvalPlan
 from experiments.evaluate.policies import train_policies
@@ -63,8 +64,6 @@ def _curve_stats(curves) -> tuple[Any, Any]:
 def write_outputs(plan: EvalPlan, protocol: Protocol, labels: dict[str, str], per: dict[str, dict[str, list]],
                   timings: dict[str, float], t_start: float) -> dict:
     """Tables I/II (and the Bayes table), the figures and results.json; returns the results."""
-    from experiments import plots  # matplotlib, only when the figures are written
-
     s, names, reference = plan.settings, plan.collectors, protocol.reference
     xi_after, pred_after = protocol.xi_after, protocol.pred_after
     env_title = PAPER_ENV_NAMES[plan.env_name]
