@@ -20,6 +20,7 @@ from domcur_jax.evaluation import context_prediction as cp
 from domcur_jax.evaluation import sequence_models as sm
 from domcur_jax.evaluation.collectors import IndependentTransitions, default_batch_size, rollout_view, truncate
 from domcur_jax.evaluation.dataset import split
+from experiments import plots
 from experiments.collectors import POLICY_METHODS, Collect, Sources
 from experiments.evaluate.settings import TRAIN_FRACTION, Protocol
 
@@ -74,8 +75,6 @@ def bayes_log_likelihoods(env: Any, data, ns, chunk: int = 512):
 
 def trajectory_figure(env_name: str, env: Any, label: str, data, info, path: Path) -> None:
     """The first episodes (or 300 independent transitions) of one collector."""
-    from experiments import plots  # matplotlib, only when figures are asked for
-
     count = min(5, data.num_episodes)
     if isinstance(data, IndependentTransitions):
         plots.spots_transitions(env, data.obs[:4], data.next_obs[:4], path, count=300,
