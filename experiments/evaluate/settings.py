@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import dataclasses
 
+from domcur_jax.evaluation import bayes_spots
 from experiments.cli import UsageError
+from experiments.configs import scene as scene_presets
 
 TRAIN_FRACTION = 0.8  # of each collector's episodes train the models; the rest are held out
 PREDICTION_AFTER = 50  # the paper's n: collector transitions observed before the Table II error
@@ -87,8 +89,6 @@ def scene_settings(scene: str, preset: str, episode_length: int) -> EvalSettings
     """Sizes for a scene env: a generic base (episodes of the scene's length, the sequence
     models on the first 100 transitions) with the scene file's [evaluate.<preset>] applied.
     Raises UsageError for fields EvalSettings does not have."""
-    from experiments.configs import scene as scene_presets
-
     if preset == "gpu":
         base = EvalSettings(episodes=4000, seeds=3, episode_length=episode_length,
                             sequence_steps=min(100, episode_length), identifier_steps=3000, next_state_steps=2000,
@@ -122,13 +122,11 @@ class Protocol:
 def make_protocol(env_name: str, collectors: list[str], reference: str, settings: EvalSettings) -> Protocol:
     dims, dims_label = None, DIMS_LABELS.get(env_name, "every state dimension")
     if env_name == "fetchslide":  # the paper: friction moves only the puck
-        from envs import fetch_slide
+        from envs import fetch_slide  # imports mujoco, which reads MUJOCO_GL: not at a tool's start
 
         dims = tuple(range(12))[fetch_slide.PUCK_POS] + tuple(range(12))[fetch_slide.PUCK_VEL]
     bayes_ns: tuple[int, ...] = ()
     if env_name == "spots":
-        from domcur_jax.evaluation import bayes_spots
-
         bayes_ns = tuple(n for n in bayes_spots.DEFAULT_NS if n <= settings.episode_length)
     return Protocol(
         env_name=env_name, collectors=tuple(collectors), reference=reference, settings=settings,
