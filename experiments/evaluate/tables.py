@@ -8,13 +8,13 @@ import csv
 from pathlib import Path
 from typing import Mapping, Sequence
 
+import numpy as np
+
 Row = tuple[str, str, Sequence[float]]
 
 
 def spread(values) -> tuple[float, float]:
     """(mean, std with ddof=1; 0 for one value)."""
-    import numpy as np
-
     v = np.asarray(values, np.float64)
     return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0
 
@@ -63,8 +63,6 @@ def write_curve_table(path: Path, title: str, rows: list[tuple[str, str, Sequenc
                       ns: Sequence[int]) -> str:
     """A metric at several n (columns): rows (name, label, values[seed][j] at ns[j]); CSV to
     ``path``, Markdown returned."""
-    import numpy as np
-
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["collector", "label", "n", "mean", "std", "seeds", "values"])
