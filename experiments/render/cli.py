@@ -27,8 +27,14 @@ import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
+import envs
+from domcur_jax import compilation_cache
+from domcur_jax.checkpoint import CheckpointError
+from domcur_jax.config import METHODS
 from experiments.cli import ArgumentParser, UsageError, non_negative_int, positive_int, run_main
-from experiments.render import gl_backend, video
+from experiments.render import gl_backend, spots_animation, video
 from experiments.render.frames import MujocoFrames, recorder
 from experiments.render.replay import replay, report_replay
 from experiments.render.video import FORMATS
@@ -81,8 +87,6 @@ def plan_from_args(args: argparse.Namespace) -> RenderPlan:
     record = read_record(path, "RUN_DIR")
     env_name, overrides = record["env"], record.get("env_overrides", {})
     _import_mujoco(check_gl=env_name in MUJOCO_ENVS)  # first: MUJOCO_GL is read at this import
-    from domcur_jax.config import METHODS
-
     run = read_run(path, env_name, overrides, METHODS, flag="RUN_DIR")
     eval_episodes = int(record.get("eval_episodes", 100))
     if args.episodes > eval_episodes:
@@ -103,8 +107,6 @@ def plan_from_args(args: argparse.Namespace) -> RenderPlan:
 
 
 def _episode_length(env_name: str, overrides: dict) -> int:
-    import envs
-
     return envs.make(env_name, **overrides).episode_length
 
 
@@ -114,7 +116,7 @@ def _import_mujoco(check_gl: bool) -> None:
     try:
         if check_gl:
             gl_backend.probe()
-        else:
+        else:  # mujoco reads MUJOCO_GL at this first import (after main's gl_backend.choose()); a bad one is refused
             import mujoco  # noqa: F401  (spots draws without OpenGL, but the envs import mujoco)
     except gl_backend.NoGL as error:
         raise UsageError(str(error)) from None
@@ -127,8 +129,6 @@ def _title(plan: RenderPlan) -> str:
 
 
 def _mujoco_video(plan: RenderPlan, env: Env, rollout: Rollout) -> tuple[int, list[Path]]:
-    import numpy as np
-
     xi = np.asarray(rollout.xi)
     recorded = {k: np.asarray(v) for k, v in rollout.recorded.items()}
     frames = MujocoFrames(env, plan.width, plan.height)
@@ -148,12 +148,6 @@ def _mujoco_video(plan: RenderPlan, env: Env, rollout: Rollout) -> tuple[int, li
 
 def execute(plan: RenderPlan) -> dict:
     """Replay the evaluation, compare it with summary.json, write the video and stills."""
-    import envs
-    import numpy as np
-
-    from domcur_jax import compilation_cache
-    from experiments.render import spots_animation  # matplotlib, only for spots
-
     compilation_cache.enable()
     mujoco_env = plan.env_name in MUJOCO_ENVS
     env = evaluation_env(envs.make(plan.env_name, **plan.env_overrides), plan.eval_steps)
@@ -179,6 +173,4 @@ def execute(plan: RenderPlan) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     gl_backend.choose()  # MUJOCO_GL must be set before mujoco is first imported (plan_from_args)
-    from domcur_jax.checkpoint import CheckpointError
-
     return run_main(build_parser(), plan_from_args, execute, argv, execute_errors=(CheckpointError,))
