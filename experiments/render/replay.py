@@ -6,6 +6,9 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
+import numpy as np
+
+import envs
 from experiments.run_dir import TrainedRun, load_policy
 from experiments.train.summary import evaluation_collect, evaluation_env, evaluation_key
 
@@ -17,8 +20,6 @@ def replay(run: TrainedRun, env_name: str, env_overrides: dict, seed: int, eval_
            eval_steps: int | None, record: Callable | None = None) -> Rollout:
     """The run's evaluation rollout again (its policy restored): ``eval_episodes`` episodes of
     ``eval_steps`` steps from seed ``seed``'s evaluation key; ``record`` as in make_collect."""
-    import envs
-
     if run.ts is None:
         load_policy(run, env_name, env_overrides)
     env = evaluation_env(envs.make(env_name, **env_overrides), eval_steps)
@@ -29,8 +30,6 @@ def replay(run: TrainedRun, env_name: str, env_overrides: dict, seed: int, eval_
 def summary_mismatches(rollout: Rollout, summary: dict) -> list[str]:
     """What of summary.json the replayed rollout does not reproduce (xi of the figure's episodes,
     the mean r_cur per step); [] when it matches."""
-    import numpy as np
-
     problems = []
     xi_key = next((k for k in summary if k.startswith("eval_xi_first")), None)
     if xi_key is not None:
