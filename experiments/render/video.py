@@ -3,10 +3,13 @@ PNG stills, all or nothing: the video goes to a temporary name beside ``path`` a
 when complete, the stills are written after it; on an error nothing new is left."""
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Iterable, Sequence
 
+import imageio.v2 as imageio
 import numpy as np
+from PIL import Image, ImageDraw, ImageFont
 
 FORMATS = (".mp4", ".gif")
 
@@ -25,8 +28,6 @@ def still_paths(path: Path, indices: Sequence[int]) -> list[Path]:
 
 def label(frame: np.ndarray, text: str) -> np.ndarray:
     """``frame`` with ``text`` on a dark strip along its top edge."""
-    from PIL import Image, ImageDraw, ImageFont
-
     image = Image.fromarray(frame)
     draw = ImageDraw.Draw(image)
     try:
@@ -42,10 +43,6 @@ def write(frames: Iterable[np.ndarray], path: Path, fps: float, total: int, stil
     """Stream ``frames`` ((H, W, 3) uint8) into ``path`` (.mp4 or .gif) at ``fps``; keep the
     ``stills`` frames of ``still_indices(total, stills)`` and write them as PNGs after the video.
     Returns (frames written, still paths)."""
-    import warnings
-
-    import imageio.v2 as imageio
-
     path = Path(path)
     if path.suffix not in FORMATS:
         raise ValueError(f"{path}: the video must end in {' or '.join(FORMATS)}")
@@ -73,8 +70,6 @@ def write(frames: Iterable[np.ndarray], path: Path, fps: float, total: int, stil
 
 
 def write_stills(kept: dict[int, np.ndarray], path: Path) -> list[Path]:
-    from PIL import Image
-
     paths = still_paths(path, sorted(kept))
     for i, p in zip(sorted(kept), paths):
         Image.fromarray(kept[i]).save(p)
