@@ -6,20 +6,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import imageio_ffmpeg
+import matplotlib
 import numpy as np
+from matplotlib import animation
 
 from experiments import plots  # sets the Agg backend
 from experiments.render.video import FORMATS, still_indices, still_paths
 
 
 def _writer(path: Path, fps: float):
-    import matplotlib
-    from matplotlib import animation
-
     if path.suffix == ".gif":
         return animation.PillowWriter(fps=fps)
-    import imageio_ffmpeg
-
     matplotlib.rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()
     return animation.FFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])
 
@@ -28,8 +26,6 @@ def write(env, obs: np.ndarray, xi: np.ndarray, path: Path, fps: float, steps: i
           title: str = "") -> tuple[int, list[Path]]:
     """Animate episodes ``obs (T+1, n, 3)`` (positions in [..., :2]) with their ``xi (n, 3)``,
     the first ``steps`` steps of each; returns (frames written, still paths)."""
-    from matplotlib import animation
-
     plt = plots.plt
     path = Path(path)
     if path.suffix not in FORMATS:
