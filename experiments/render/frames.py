@@ -66,7 +66,7 @@ class MujocoFrames:
     """Offscreen frames of one env: ``render(step, xi)`` for a recorded step of an episode."""
 
     def __init__(self, env: Any, width: int = 640, height: int = 480):
-        import mujoco
+        import mujoco  # not at the top: mujoco reads MUJOCO_GL at import, after gl_backend.choose()
 
         self.env = env
         self.model = copy.deepcopy(env.mj_model)  # posed per episode; the env's own stays as it is
@@ -81,7 +81,7 @@ class MujocoFrames:
         self._goal_site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "goal")
 
     def _camera(self) -> Any:
-        import mujoco
+        import mujoco  # not at the top: mujoco reads MUJOCO_GL at import, after gl_backend.choose()
 
         camera = mujoco.MjvCamera()
         chosen = CAMERAS.get(self.env.name)
@@ -116,7 +116,7 @@ class MujocoFrames:
 
     def render(self, step: dict) -> np.ndarray:
         """(height, width, 3) uint8 frame of one recorded step (numpy arrays of ``recorder``'s keys)."""
-        import mujoco
+        import mujoco  # not at the top: mujoco reads MUJOCO_GL at import, after gl_backend.choose()
 
         self.data.qpos[:] = step["qpos"]
         if self.model.nmocap:

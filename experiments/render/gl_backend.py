@@ -50,7 +50,7 @@ def probe() -> str:
     if backend is None:
         raise NoGL(f"no OpenGL backend for MuJoCo rendering (neither libEGL nor libOSMesa found): {HINT}")
     try:
-        import mujoco
+        import mujoco  # here, after choose(): mujoco reads MUJOCO_GL at import
     except RuntimeError as error:  # mujoco refuses an unknown MUJOCO_GL at import
         raise NoGL(f"MUJOCO_GL={backend!r} is not a MuJoCo GL backend ({_first_line(error)}); {HINT}") from None
     loaded = getattr(mujoco, "GLContext", None)
