@@ -37,16 +37,17 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+import jax
+import numpy as np
+
+from domcur_jax import compilation_cache
+from domcur_jax.evaluation import sequence_models as sm
+from domcur_jax.evaluation.dataset import TransitionDataset, group_weights, load_npz, split
+from domcur_jax.evaluation.sequence_models import IdentifierConfig, error_after
 from experiments.cli import (ArgumentParser, UsageError, new_output_dir, non_negative_int, one_line, positive_int,
                              run_main)
-
-if TYPE_CHECKING:
-    import numpy as np
-
-    from domcur_jax.evaluation.dataset import TransitionDataset
-    from domcur_jax.evaluation.sequence_models import IdentifierConfig
+from experiments.plots import plt  # pyplot on the Agg backend
 
 TRAIN_FRACTION = 0.6
 REPORT_AFTER = (1, 10, 50, 100, 200)  # samples; those <= T are reported
@@ -54,8 +55,6 @@ REPORT_AFTER = (1, 10, 50, 100, 200)  # samples; those <= T are reported
 
 def real_world_config(steps: int, seed: int) -> IdentifierConfig:
     """The paper's real-world identification set-up (see the module docstring)."""
-    from domcur_jax.evaluation.sequence_models import IdentifierConfig
-
     return IdentifierConfig(
         pre_hidden=(16, 16, 16), lstm_size=8, post_hidden=(16, 16),
         weight_decay=1e-5, input_noise=1e-2, steps=steps, seed=seed,
@@ -98,10 +97,6 @@ class IdentifyPlan:
 
 def episode_weights(ds: TransitionDataset) -> tuple[np.ndarray, str]:
     """(weights (N,), where they came from): sequence_group, else the file's weights, else equal."""
-    import numpy as np
-
-    from domcur_jax.evaluation.dataset import group_weights
-
     if ds.group is not None:
         return group_weights(ds.group), "sequence_group"
     if np.any(np.asarray(ds.weights) != 1.0):
@@ -111,11 +106,6 @@ def episode_weights(ds: TransitionDataset) -> tuple[np.ndarray, str]:
 
 def plan_from_args(args: argparse.Namespace) -> IdentifyPlan:
     """Validate everything, load the data and split it; raises UsageError, writes nothing."""
-    import jax
-    import numpy as np
-
-    from domcur_jax.evaluation.dataset import load_npz, split
-
     data = Path(args.data)
     if not data.is_file():
         raise UsageError(f"--data {data}: no such file")
@@ -141,8 +131,6 @@ def plan_from_args(args: argparse.Namespace) -> IdentifyPlan:
 
 
 def _curve_record(curve) -> dict:
-    from domcur_jax.evaluation.sequence_models import error_after
-
     return {
         "error_vs_t": [round(float(e), 6) for e in curve],
         "final_error": float(curve[-1]),
@@ -151,12 +139,6 @@ def _curve_record(curve) -> dict:
 
 
 def _plot(held_out, train, baseline: float, path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
     t = np.arange(1, len(held_out) + 1)
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(t, held_out, label="held-out", lw=1.5)
@@ -174,12 +156,6 @@ def _plot(held_out, train, baseline: float, path: Path, title: str) -> None:
 
 def execute(plan: IdentifyPlan) -> dict:
     """Train on the train split, evaluate both splits, write identify.json and the figure."""
-    import jax
-    import numpy as np
-
-    from domcur_jax import compilation_cache
-    from domcur_jax.evaluation import sequence_models as sm
-
     compilation_cache.enable()
     ds, train, held_out = plan.dataset, plan.train, plan.held_out
     groups = None if ds.group is None else int(np.unique(ds.group).size)
