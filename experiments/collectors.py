@@ -8,10 +8,10 @@ kept in the paper's row order. ``register`` adds one, e.g. a new baseline.
 from __future__ import annotations
 
 import dataclasses
-import importlib
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
+from domcur_jax.evaluation import arm_collectors as A
 from domcur_jax.evaluation import collectors as C
 from experiments.run_dir import TrainedRun, load_policy, read_run
 
@@ -55,11 +55,11 @@ def _random(label: str, sigma: float | None = None) -> CollectorEntry:
     return CollectorEntry(label, build)
 
 
-def _fixed(label: str, module: str, collect_name: str, with_info: bool = True) -> CollectorEntry:
-    """A collector that needs nothing but the env: ``domcur_jax.evaluation.<module>.<collect_name>``."""
+def _fixed(label: str, fn: Callable, with_info: bool = True) -> CollectorEntry:
+    """A collector that needs nothing but the env: ``fn(env, num_episodes, key)`` of
+    ``domcur_jax.evaluation.collectors`` or ``arm_collectors``."""
 
     def build(sources: Sources) -> Collect:
-        fn = getattr(importlib.import_module(f"domcur_jax.evaluation.{module}"), collect_name)
         if with_info:
             return lambda env, n, key: fn(env, n, key, return_info=True)
         return lambda env, n, key: (fn(env, n, key), {})
@@ -74,7 +74,7 @@ REGISTRY: dict[str, dict[str, CollectorEntry]] = {
         "random_10": _random("Random (sigma 10)", 10.0),
         "random_20": _random("Random (sigma 20)", 20.0),
         "curiosity": _policy("curiosity", "Curiosity"),
-        "uniform": _fixed("Uniform", "collectors", "collect_uniform", with_info=False),  # independent transitions
+        "uniform": _fixed("Uniform", C.collect_uniform, with_info=False),  # independent transitions
         "domain_curiosity": _policy("domain_curiosity", "Domain curiosity"),
     },
     "fetchslide": {
@@ -85,10 +85,10 @@ REGISTRY: dict[str, dict[str, CollectorEntry]] = {
     },
     "findbox": {
         "random": _random("Random"),
-        "random_reach": _fixed("Random reach", "arm_collectors", "collect_random_reach"),
+        "random_reach": _fixed("Random reach", A.collect_random_reach),
         "curiosity": _policy("curiosity", "Curiosity"),
         "domain_curiosity": _policy("domain_curiosity", "Domain curiosity"),
-        "box_reach": _fixed("Reach into box (reference, knows xi)", "arm_collectors", "collect_box_reach"),
+        "box_reach": _fixed("Reach into box (reference, knows xi)", A.collect_box_reach),
     },
     # A user's scene (--env scene --scene FILE.toml) has no task or hand-made policy: random is the reference.
     "scene": {
