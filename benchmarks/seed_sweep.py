@@ -3,7 +3,7 @@ each seed's policy, to see how a result depends on the seed and on a setting.
 
     python -m benchmarks.seed_sweep --env spots --variants VARIANTS.json [--seeds 4]
                                     [--preset auto] [--time-budget 600] [--json OUT.jsonl]
-                                    [--iterations N] [--deterministic]
+                                    [--iterations N] [--deterministic] [--first-seed S]
 
 VARIANTS.json is a list of ``[name, overrides]``: ``overrides`` replaces TrainConfig
 fields of the preset, with nested ``"model"`` / ``"ppo"`` dicts for ModelConfig /
@@ -44,6 +44,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--env", required=True, choices=sorted(SUMMARIES))
     p.add_argument("--variants", required=True, help="JSON file: list of [name, overrides]")
     p.add_argument("--seeds", type=int, default=4, help="seeds per variant, trained under one vmap")
+    p.add_argument("--first-seed", type=int, default=0, help="the seeds are first-seed, first-seed + 1, ...")
     p.add_argument("--preset", default="auto", choices=presets.PRESET_NAMES)
     p.add_argument("--time-budget", type=float, default=600.0,
                    help="seconds after which no new variant is started")
@@ -52,6 +53,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--iterations", type=int, help="every variant's run length (default: each variant's own)")
     p.add_argument("--deterministic", action="store_true", help="XLA:GPU's deterministic operations")
     args = p.parse_args(argv)
+    if args.first_seed < 0:
+        p.error("--first-seed must be >= 0")
     if args.seeds <= 0 or args.eval_episodes <= 0 or (args.iterations is not None and args.iterations <= 0):
         p.error("--seeds, --eval-episodes and --iterations must be positive")
     try:
@@ -75,7 +78,8 @@ def main(argv: list[str] | None = None) -> None:
             print(f"{name}: skipped (time budget spent)", flush=True)
             continue
         init, step = batched(*make_train(env, config))  # as `experiments.run --seeds`
-        keys = seed_keys(range(args.seeds))  # seed s: the key of `experiments.run --seed s`
+        seeds = range(args.first_seed, args.first_seed + args.seeds)
+        keys = seed_keys(seeds)  # seed s: the key of `experiments.run --seed s`
         ts = init(keys)
         t0 = time.time()
         progress = []
@@ -92,12 +96,13 @@ def main(argv: list[str] | None = None) -> None:
         collect = jax.jit(jax.vmap(make_collect(env, config, args.eval_episodes)))
         rollouts = collect(ts, jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(keys))
         summaries = [SUMMARIES[args.env](env, seed_slice(rollouts, s)) for s in range(args.seeds)]
-        for s, summary in enumerate(summaries):
-            print(name, f"seed {s}:", json.dumps(summary), flush=True)
+        for seed, summary in zip(seeds, summaries):
+            print(name, f"seed {seed}:", json.dumps(summary), flush=True)
         if args.json:
             with open(args.json, "a") as f:
                 f.write(json.dumps({
                     "name": name, "config": repr(config), "iterations": iterations, "seeds": args.seeds,
+                    "seed_list": list(seeds),
                     "train_seconds": train_seconds, "deterministic": args.deterministic, **common.metadata(),
                     "progress": progress, "summaries": summaries,
                 }) + "\n")
