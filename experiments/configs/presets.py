@@ -144,7 +144,8 @@ def _findbox(name: str) -> Preset:
             env_overrides=FINDBOX_START,
             measured={
                 "cpu": "the box touched in 91 / 91 % of evaluation episodes, seeds 0 and 1 trained "
-                       "together (2 cores, 2026-12-22; random actions touch it in about 10 %)",
+                       "together, and in 58 % by this command's seed 0 alone (2 cores, 2026-12-22; "
+                       "random actions touch it in about 10 %)",
             },
         )
     # The cpu preset x4 by the size rule (benchmarks/variants/findbox_gpu_rule.json): 4x the
