@@ -7,6 +7,7 @@ early by ``early_stopping.Patience`` when the config sets ``patience``.
 """
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, Callable
 
 import jax
@@ -45,6 +46,116 @@ def stopping_rule(config: Any) -> Patience | None:
     return Patience(config.patience, config.min_rel_improvement)
 
 
+def _optimizer(config: Any) -> optax.GradientTransformation:
+    """Global-norm gradient clipping, then AdamW with an injected (decayable) learning rate."""
+    return optax.chain(
+        optax.clip_by_global_norm(config.max_grad_norm),
+        optax.inject_hyperparams(optax.adamw)(learning_rate=config.learning_rate, weight_decay=config.weight_decay),
+    )
+
+
+def _split(data: tuple, weights: jax.Array, config: Any) -> tuple[tuple[tuple, jax.Array], tuple[tuple, jax.Array]]:
+    """((fit data, weights), (validation data, weights)): the episodes ``holdout`` assigns to each."""
+    fit_idx, val_idx = holdout(int(weights.shape[0]), config)
+    take = lambda index: (jax.tree.map(lambda x: x[index], data), weights[index])  # noqa: E731
+    return take(fit_idx), take(val_idx)
+
+
+def _update_fn(loss_fn: Callable, tx: optax.GradientTransformation, data: tuple, weights: jax.Array,
+               batch_size: int) -> Callable[[Any, Any, jax.Array], tuple[Any, Any, jax.Array]]:
+    """(params, opt_state, key) -> (params, opt_state, loss): one jitted update on ``batch_size``
+    episodes of ``data`` drawn without replacement (all of them when there are no more)."""
+    n = int(weights.shape[0])
+    b = min(batch_size, n)
+
+    @jax.jit
+    def update(params, opt_state, key, data, weights):
+        k_batch, k_noise = jax.random.split(key)
+        idx = jax.random.choice(k_batch, n, (b,), replace=False) if b < n else jnp.arange(n)
+        batch = jax.tree.map(lambda x: x[idx], data)
+        loss, grads = jax.value_and_grad(loss_fn)(params, batch, weights[idx], k_noise)
+        updates, opt_state = tx.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, loss
+
+    return lambda params, opt_state, key: update(params, opt_state, key, data, weights)
+
+
+def _with_learning_rate(opt_state: Any, factor: float) -> Any:
+    """``_optimizer``'s state with its learning rate multiplied by ``factor``."""
+    clip_state, adam_state = opt_state
+    hyper = dict(adam_state.hyperparams, learning_rate=adam_state.hyperparams["learning_rate"] * factor)
+    return clip_state, adam_state._replace(hyperparams=hyper)
+
+
+@dataclasses.dataclass
+class _Checks:
+    """The validation checks of one ``fit`` so far and the parameters of the best one (``check`` adds one)."""
+
+    validation_loss: Callable[[Any], float]  # params -> loss on the validation split, without noise
+    validating: bool  # False: no validation split, so no checks
+    tracker: PlateauTracker
+    kept_params: Any  # of the check with the lowest loss; the initial parameters until one is finite
+    steps: list[int] = dataclasses.field(default_factory=list)
+    losses: list[float] = dataclasses.field(default_factory=list)
+
+    def check(self, step: int, params: Any) -> bool:
+        """Validate after ``step`` updates; True when the rule says stop."""
+        loss = self.validation_loss(params)
+        self.steps.append(step)
+        self.losses.append(loss)
+        stop = self.tracker.update(loss)
+        if self.tracker.best_index == len(self.losses) - 1:
+            self.kept_params = params
+        return stop
+
+    def result(self, params: Any, done: int, decayed_at: list[int], keep_best: bool) -> tuple[Any, Validation]:
+        """(the parameters ``fit`` returns: the best check's, or ``params`` after the last update
+        without validation or ``keep_best``; the ``Validation`` after ``done`` updates)."""
+        if self.validating and keep_best:
+            # kept_params stays the initial parameters if every validation loss was NaN
+            best = self.tracker.best_index
+            params, best_step = self.kept_params, (self.steps[best] if best >= 0 else 0)
+        else:
+            best_step = done
+        return params, Validation(jnp.asarray(self.steps, jnp.int32), jnp.asarray(self.losses, jnp.float32),
+                                  best_step, done, tuple(decayed_at))
+
+
+def _validation_checks(loss_fn: Callable, val_data: tuple, val_weights: jax.Array, config: Any,
+                       params: Any) -> _Checks:
+    """No checks yet: the jitted noise-free validation loss and the config's stopping rule."""
+    # The validation set is an argument, not a closed-over constant baked into the program.
+    validation_loss = jax.jit(lambda params, data, weights: loss_fn(params, data, weights, None))
+    return _Checks(lambda params: float(validation_loss(params, val_data, val_weights)),
+                   int(val_weights.shape[0]) > 0, PlateauTracker(stopping_rule(config)), params)
+
+
+def _train(update: Callable, checks: _Checks, params: Any, opt_state: Any, config: Any, key: jax.Array,
+           progress: bool, desc: str) -> tuple[Any, list[jax.Array], int, list[int]]:
+    """Update ``step`` with ``fold_in(key, step)`` until ``config.steps`` or the rule stops it with
+    no decay left; returns (params, the loss of every update, updates done, updates at each decay)."""
+    from tqdm import tqdm
+
+    losses, done, decayed_at = [], 0, []
+    with tqdm(total=config.steps, desc=desc, disable=not progress, dynamic_ncols=True) as bar:
+        for step in range(config.steps):
+            params, opt_state, loss = update(params, opt_state, jax.random.fold_in(key, step))
+            losses.append(loss)
+            done = step + 1
+            if progress and (step % 50 == 0 or step == config.steps - 1):
+                bar.set_postfix(loss=f"{float(loss):.4f}")
+            bar.update(1)
+            if checks.validating and (done % config.eval_every == 0 or done == config.steps):
+                if checks.check(done, params):
+                    if len(decayed_at) == config.lr_decays:
+                        break
+                    # a plateau with decays left: go on from the best check with a smaller step
+                    decayed_at.append(done)
+                    params, opt_state = checks.kept_params, _with_learning_rate(opt_state, config.lr_decay_factor)
+                    checks.tracker.checks_without_improvement = 0
+    return params, losses, done, decayed_at
+
+
 def fit(
     loss_fn: Callable[[Any, tuple, jax.Array, jax.Array | None], jax.Array],
     params: Any,
@@ -64,76 +175,13 @@ def fit(
     where ``early_stopping.Patience`` fires -- unless ``config.lr_decays`` are left: then the
     learning rate is multiplied by ``config.lr_decay_factor``, training goes on from the kept
     (best) parameters and the patience count restarts."""
-    from tqdm import tqdm
-
-    tx = optax.chain(
-        optax.clip_by_global_norm(config.max_grad_norm),
-        optax.inject_hyperparams(optax.adamw)(learning_rate=config.learning_rate, weight_decay=config.weight_decay),
-    )
-    fit_idx, val_idx = holdout(int(weights.shape[0]), config)
-    take = lambda index: (jax.tree.map(lambda x: x[index], data), weights[index])  # noqa: E731
-    (data, weights), (val_data, val_weights) = take(fit_idx), take(val_idx)
-    n = int(weights.shape[0])
-    b = min(config.batch_size, n)
-
-    @jax.jit
-    def update(params, opt_state, key, data, weights):
-        k_batch, k_noise = jax.random.split(key)
-        idx = jax.random.choice(k_batch, n, (b,), replace=False) if b < n else jnp.arange(n)
-        batch = jax.tree.map(lambda x: x[idx], data)
-        loss, grads = jax.value_and_grad(loss_fn)(params, batch, weights[idx], k_noise)
-        updates, opt_state = tx.update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), opt_state, loss
-
-    # The validation set is an argument, not a closed-over constant baked into the program.
-    validation_loss = jax.jit(lambda params, data, weights: loss_fn(params, data, weights, None))
-    tracker = PlateauTracker(stopping_rule(config))
-    kept_params = params
-    val_steps, val_losses = [], []
-
-    def check(step: int, params: Any) -> bool:
-        """Validate after ``step`` updates; True when the rule says stop."""
-        nonlocal kept_params
-        loss = float(validation_loss(params, val_data, val_weights))
-        val_steps.append(step)
-        val_losses.append(loss)
-        stop = tracker.update(loss)
-        if tracker.best_index == len(val_losses) - 1:
-            kept_params = params
-        return stop
-
-    def with_learning_rate(opt_state, factor: float):
-        clip_state, adam_state = opt_state
-        hyper = dict(adam_state.hyperparams, learning_rate=adam_state.hyperparams["learning_rate"] * factor)
-        return clip_state, adam_state._replace(hyperparams=hyper)
-
+    tx = _optimizer(config)
+    (data, weights), (val_data, val_weights) = _split(data, weights, config)
+    update = _update_fn(loss_fn, tx, data, weights, config.batch_size)
+    checks = _validation_checks(loss_fn, val_data, val_weights, config, params)
     opt_state = tx.init(params)
-    losses = []
-    validating = val_idx.size > 0
-    if validating:
-        check(0, params)
-    done, decayed_at = 0, []
-    with tqdm(total=config.steps, desc=desc, disable=not progress, dynamic_ncols=True) as bar:
-        for step in range(config.steps):
-            params, opt_state, loss = update(params, opt_state, jax.random.fold_in(key, step), data, weights)
-            losses.append(loss)
-            done = step + 1
-            if progress and (step % 50 == 0 or step == config.steps - 1):
-                bar.set_postfix(loss=f"{float(loss):.4f}")
-            bar.update(1)
-            if validating and (done % config.eval_every == 0 or done == config.steps):
-                if check(done, params):
-                    if len(decayed_at) == config.lr_decays:
-                        break
-                    # a plateau with decays left: go on from the best check with a smaller step
-                    decayed_at.append(done)
-                    params, opt_state = kept_params, with_learning_rate(opt_state, config.lr_decay_factor)
-                    tracker.checks_without_improvement = 0
-    if validating and config.keep_best:
-        # kept_params stays the initial parameters if every validation loss was NaN
-        params, best_step = kept_params, (val_steps[tracker.best_index] if tracker.best_index >= 0 else 0)
-    else:
-        best_step = done
-    validation = Validation(jnp.asarray(val_steps, jnp.int32), jnp.asarray(val_losses, jnp.float32), best_step,
-                            done, tuple(decayed_at))
+    if checks.validating:
+        checks.check(0, params)
+    params, losses, done, decayed_at = _train(update, checks, params, opt_state, config, key, progress, desc)
+    params, validation = checks.result(params, done, decayed_at, config.keep_best)
     return params, np.asarray(jax.device_get(jnp.stack(losses))), validation
