@@ -61,77 +61,100 @@ def _curve_stats(curves) -> tuple[Any, Any]:
     return c.mean(axis=0), (c.std(axis=0, ddof=1) if c.shape[0] > 1 else np.zeros(c.shape[1]))
 
 
-def write_outputs(plan: EvalPlan, protocol: Protocol, labels: dict[str, str], per: dict[str, dict[str, list]],
-                  timings: dict[str, float], t_start: float) -> dict:
-    """Tables I/II (and the Bayes table), the figures and results.json; returns the results."""
-    s, names, reference = plan.settings, plan.collectors, protocol.reference
-    xi_after, pred_after = protocol.xi_after, protocol.pred_after
-    env_title = PAPER_ENV_NAMES[plan.env_name]
+def _write_table1(plan: EvalPlan, protocol: Protocol, labels: dict[str, str],
+                  per: dict[str, dict[str, list]]) -> tuple[list[tables.Row], list[float], str]:
+    """Table I (with the guess-the-mean row); returns (its rows, the per-seed guess errors, its markdown)."""
+    s, names, xi_after = plan.settings, plan.collectors, protocol.xi_after
     rows1 = [(n, labels[n], per[n]["xi_error_after"]) for n in names]
     guess = [float(np.mean([per[n]["mean_guess_error"][k] for n in names])) for k in range(s.seeds)]
     rows1.append(("mean_guess", "(guess the mean xi: no data)", guess))
     table1 = tables.write_table(
         plan.out / "table1_xi_error", f"Table I: xi prediction error after {xi_after} samples",
-        f"{env_title}", rows1, "xi_error_after", xi_after,
+        f"{PAPER_ENV_NAMES[plan.env_name]}", rows1, "xi_error_after", xi_after,
         note=f"held-out episodes ({1 - TRAIN_FRACTION:.0%}); identifier trained on the first {s.sequence_steps} "
              f"transitions of {round(TRAIN_FRACTION * s.episodes)} episodes, at most {s.identifier_steps} updates "
              f"(early stopping{'' if s.identifier_patience else ': off'}), keeping the best on a validation split",
         kept={n: per[n]["identifier_best_step"] for n in names}, kept_of=s.identifier_steps)
+    return rows1, guess, table1
+
+
+def _write_table2(plan: EvalPlan, protocol: Protocol, labels: dict[str, str],
+                  per: dict[str, dict[str, list]]) -> tuple[list[tables.Row], str]:
+    """Table II (the reference collector marked); returns (its rows, its markdown)."""
+    names, reference, pred_after = plan.collectors, protocol.reference, protocol.pred_after
     rows2 = [(n, labels[n] + (" (reference)" if n == reference and "reference" not in labels[n] else ""),
               per[n]["next_state_error_after"]) for n in names]
-    spots = plan.env_name == "spots"
     table2_note = (f"the model adapts on the first {pred_after} transitions of each held-out episode of the "
                    f"collector and predicts transitions of {labels[reference]} drawn in that episode's domain; "
                    f"squared error of s' in the env's units, summed over {protocol.dims_label}")
     table2 = tables.write_table(
         plan.out / "table2_next_state",
         f"Table II: next-state prediction error after observing {pred_after} samples",
-        f"{env_title}", rows2, "next_state_error_after", pred_after,
+        f"{PAPER_ENV_NAMES[plan.env_name]}", rows2, "next_state_error_after", pred_after,
         note=table2_note,
-        kept={n: per[n]["next_state_best_step"] for n in names}, kept_of=s.next_state_steps)
-    markdown = [table1, table2]
-    floor_rows = [(n, labels[n], per[n]["next_state_floor_after"]) for n in names] if spots else []
-    if floor_rows:
-        markdown.append(tables.write_table(
-            plan.out / "table2_bayes_floor",
-            f"Table II's floor: the Bayes-optimal predictor's error after observing {pred_after} samples",
-            f"{env_title}", floor_rows, "next_state_floor_after", pred_after,
-            note="the same targets and context as Table II; the least error any model reading them could reach"))
+        kept={n: per[n]["next_state_best_step"] for n in names}, kept_of=plan.settings.next_state_steps)
+    return rows2, table2
+
+
+def _write_floor_table(plan: EvalPlan, protocol: Protocol, floor_rows: list[tables.Row]) -> str:
+    """Table II's floor (spots): the Bayes-optimal predictor's error on the same targets; its markdown."""
+    return tables.write_table(
+        plan.out / "table2_bayes_floor",
+        f"Table II's floor: the Bayes-optimal predictor's error after observing {protocol.pred_after} samples",
+        f"{PAPER_ENV_NAMES[plan.env_name]}", floor_rows, "next_state_floor_after", protocol.pred_after,
+        note="the same targets and context as Table II; the least error any model reading them could reach")
+
+
+def _plot_figures(plan: EvalPlan, protocol: Protocol, labels: dict[str, str], per: dict[str, dict[str, list]],
+                  guess: list[float]) -> None:
+    """The error-vs-t curves of both models, their validation curves and (spots) Table II's error by region."""
+    s, names, reference = plan.settings, plan.collectors, protocol.reference
+    env_title = PAPER_ENV_NAMES[plan.env_name]
     curves_xi = {labels[n]: (np.arange(1, s.sequence_steps + 1), *_curve_stats(per[n]["xi_error_vs_t"])) for n in names}
     plots.error_curves(curves_xi, plan.out / "xi_error_vs_t.png", "transitions seen", "mean ||xi_hat - xi||",
                        title=f"{env_title}: xi identification (held-out, mean ± std over seeds)",
-                       baseline=float(np.mean(guess)), baseline_label="guess the mean xi", mark=xi_after)
+                       baseline=float(np.mean(guess)), baseline_label="guess the mean xi", mark=protocol.xi_after)
     curves_ns = {labels[n]: (per[n]["next_state_curve_lengths"][0], *_curve_stats(per[n]["next_state_error_vs_t"]))
                  for n in names}
     plots.error_curves(curves_ns, plan.out / "next_state_error_vs_t.png", "collector transitions observed",
-                       "next-state error (env units)", logy=True, mark=pred_after,
+                       "next-state error (env units)", logy=True, mark=protocol.pred_after,
                        title=f"{env_title}: next-state error on {labels[reference]} transitions")
     plots.validation_curves(
         {"xi identifier": {labels[n]: [(v["steps"], v["losses"]) for v in per[n]["identifier_validation"]] for n in names},
          "next-state model": {labels[n]: [(v["steps"], v["losses"]) for v in per[n]["next_state_validation"]]
                               for n in names}},
         plan.out / "validation_curves.png", title=f"{env_title}: validation loss per collector (one line per seed)")
-    if spots:
+    if plan.env_name == "spots":
         plots.region_errors({labels[n]: {r: float(np.mean([seed[r]["contribution"] for seed in
                                                               per[n]["next_state_error_by_region"]]))
                                          for r in per[n]["next_state_error_by_region"][0]} for n in names},
                             plan.out / "next_state_error_by_region.png",
                             title=f"{env_title}: Table II error by region of the Uniform test transition "
                                   f"(mean over seeds)")
-    bayes_ns = list(protocol.bayes_ns)
-    if bayes_ns:
-        curves_b = {labels[n]: (bayes_ns, *_curve_stats(per[n]["bayes_loglik"])) for n in names}
-        plots.error_curves(curves_b, plan.out / "bayes_loglik.png", "transitions n", "mean log p(xi_true | first n)",
-                           title=f"{env_title}: exact Bayes posterior (mean ± std over seeds)", logx=True)
-        markdown.append(tables.write_curve_table(
-            plan.out / "bayes_loglik.csv", "Exact Bayes posterior: mean log p(xi_true | first n transitions)",
-            [(n, labels[n], per[n]["bayes_loglik"]) for n in names], bayes_ns))
-    timings = {k: round(v, 1) for k, v in timings.items()}
-    timings["total_s"] = round(time.time() - t_start, 1)
-    results = {
+
+
+def _write_bayes(plan: EvalPlan, labels: dict[str, str], per: dict[str, dict[str, list]],
+                 bayes_ns: list[int]) -> str:
+    """The exact Bayes posterior's log-likelihood of the true xi: its figure and table; the table's markdown."""
+    names, env_title = plan.collectors, PAPER_ENV_NAMES[plan.env_name]
+    curves_b = {labels[n]: (bayes_ns, *_curve_stats(per[n]["bayes_loglik"])) for n in names}
+    plots.error_curves(curves_b, plan.out / "bayes_loglik.png", "transitions n", "mean log p(xi_true | first n)",
+                       title=f"{env_title}: exact Bayes posterior (mean ± std over seeds)", logx=True)
+    return tables.write_curve_table(
+        plan.out / "bayes_loglik.csv", "Exact Bayes posterior: mean log p(xi_true | first n transitions)",
+        [(n, labels[n], per[n]["bayes_loglik"]) for n in names], bayes_ns)
+
+
+def _results(plan: EvalPlan, protocol: Protocol, labels: dict[str, str], per: dict[str, dict[str, list]],
+             rows: tuple[list[tables.Row], list[tables.Row], list[tables.Row]], bayes_ns: list[int],
+             timings: dict[str, float]) -> dict:
+    """results.json's content: the settings, the policies used, the tables from their ``rows``
+    (Table I, II, II's floor) and every seed's records."""
+    s, names, (rows1, rows2, floor_rows) = plan.settings, plan.collectors, rows
+    return {
         "env": plan.env_name, "preset": plan.preset_name, "settings": dataclasses.asdict(s),
-        "train_fraction": TRAIN_FRACTION, "xi_error_after_samples": xi_after,
-        "next_state_error_after_samples": pred_after, "reference": reference,
+        "train_fraction": TRAIN_FRACTION, "xi_error_after_samples": protocol.xi_after,
+        "next_state_error_after_samples": protocol.pred_after, "reference": protocol.reference,
         "next_state_dims": list(protocol.dims) if protocol.dims else None, "bayes_ns": bayes_ns,
         "collectors": names, "labels": labels,
         "policies": {m: {"run": str(p.run.path), "trained_here": p.trained_here, "warm_start": p.warm_start,
@@ -148,6 +171,25 @@ def write_outputs(plan: EvalPlan, protocol: Protocol, labels: dict[str, str], pe
         "per_collector": per, "timings": timings, "scene": plan.scene,
         "backend": jax.default_backend(), "jax_version": jax.__version__,
     }
+
+
+def write_outputs(plan: EvalPlan, protocol: Protocol, labels: dict[str, str], per: dict[str, dict[str, list]],
+                  timings: dict[str, float], t_start: float) -> dict:
+    """Tables I/II (and the Bayes table), the figures and results.json; returns the results."""
+    rows1, guess, table1 = _write_table1(plan, protocol, labels, per)
+    rows2, table2 = _write_table2(plan, protocol, labels, per)
+    markdown = [table1, table2]
+    floor_rows = ([(n, labels[n], per[n]["next_state_floor_after"]) for n in plan.collectors]
+                  if plan.env_name == "spots" else [])
+    if floor_rows:
+        markdown.append(_write_floor_table(plan, protocol, floor_rows))
+    _plot_figures(plan, protocol, labels, per, guess)
+    bayes_ns = list(protocol.bayes_ns)
+    if bayes_ns:
+        markdown.append(_write_bayes(plan, labels, per, bayes_ns))
+    timings = {k: round(v, 1) for k, v in timings.items()}
+    timings["total_s"] = round(time.time() - t_start, 1)
+    results = _results(plan, protocol, labels, per, (rows1, rows2, floor_rows), bayes_ns, timings)
     (plan.out / "results.json").write_text(json.dumps(results, indent=1))
     print("\n" + "\n".join(markdown))
     print(f"[domcur-jax] evaluate: {timings['total_s']:.0f} s; wrote {plan.out}")
