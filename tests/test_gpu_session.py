@@ -240,3 +240,33 @@ def test_fetchslide_trains_its_three_policies_then_evaluates_them_by_runs(sessio
         names = set(tar.getnames())
     assert {"fetchslide/results.json", "fetchslide/table1_xi_error.md", "fetchslide/xi_error_vs_t.png"} <= names
     assert not any("npz" in n or "episodes" in n for n in names)
+
+
+def test_parallel_variants_run_one_sweep_per_variant_at_once(session, tmp_path, monkeypatch):
+    """--parallel-variants: one seed_sweep process per variant of --variants, each with its own
+    one-variant file, JSONL and log, started before any ends (commands faked: each sleeps)."""
+    variants = tmp_path / "v.json"
+    variants.write_text(json.dumps([["a", {}], ["b", {"r_cur_min": 0.0}], ["c", {"ppo": {"epochs": 2}}]]))
+    started = []
+    real_popen = session.subprocess.Popen
+
+    def fake_popen(command, **kwargs):
+        started.append((command[1:], kwargs["env"]["XLA_PYTHON_CLIENT_MEM_FRACTION"]))
+        return real_popen([sys.executable, "-c", "import time; time.sleep(1)"], **kwargs)
+
+    monkeypatch.setattr(session.subprocess, "Popen", fake_popen)
+    out, work = tmp_path / "out", tmp_path / "work"
+    t0 = session.time.time()
+    assert session.main([str(out), "--smoke", "--steps", "findbox_grid", "--variants", str(variants),
+                         "--parallel-variants", "--work", str(work)]) == 0
+    assert session.time.time() - t0 < 2.5  # three 1 s processes side by side, not one after another
+    assert len(started) == 3 and all(fraction == "0.30" for _, fraction in started)
+    with tarfile.open(out / "findbox_grid.tar.gz") as tar:
+        tar.extractall(tmp_path / "unpacked")
+    step = tmp_path / "unpacked" / "findbox_grid"
+    for i, (command, _) in enumerate(started):
+        one = json.loads((step / Path(command[command.index("--variants") + 1]).name).read_text())
+        assert one == [json.loads(variants.read_text())[i]]
+        assert command[command.index("--json") + 1].endswith(f"findbox_grid{i}.jsonl")
+        assert "--deterministic" in command and (step / f"log{i}.txt").is_file()
+    assert (step / "exit_codes").read_text().splitlines()[0].startswith("0 ")
