@@ -112,6 +112,7 @@ def execute(plan: RunPlan | SeedGroupPlan, warm_start: WarmStart | None = None,
 
 def _execute(plan: RunPlan | SeedGroupPlan, warm_start: WarmStart | None,
              on_state: Callable[[TrainState], None] | None, stop: StopRequest | None) -> dict:
+    """``execute`` before a failed write is put in words: check, train, evaluate, report."""
     runs = runs_of(plan)
     is_batch = isinstance(plan, SeedGroupPlan)
     if jax.process_count() > 1:  # every host has planned (checked the run directory) before any writes
@@ -123,29 +124,59 @@ def _execute(plan: RunPlan | SeedGroupPlan, warm_start: WarmStart | None,
     first = runs[0]
     compilation_cache.enable()
     env = envs.make(first.env_name, **first.env_overrides)
-    config = first.train_config
+    _announce(runs, is_batch)
+    mesh = sharding.make_mesh(first.devices) if first.devices > 1 else None
+    batch, starts = _start_states(plan, env, mesh, warm_start)
+    start = _common_start(plan, starts)
+    if first.resume:
+        print(f"[domcur-jax] resuming at iteration {start} of {first.iterations}")
+    states, files, segment_s = _train_segment(plan, env, batch, starts, start, on_state, stop)
+    return _report(plan, _summarise_runs(runs, env, mesh, states, files, segment_s))
+
+
+def _announce(runs: list[RunPlan], is_batch: bool) -> None:
+    """The first lines of a run: env, method, preset, devices, seeds and sizes, then the preset's note."""
+    first, config = runs[0], runs[0].train_config
     seeds_text = f"seeds {' '.join(str(r.seed) for r in runs)}" if is_batch else f"seed {first.seed}"
     print(f"[domcur-jax] env={first.env_name} method={first.method} preset={first.preset_name} "
           f"backend={jax.default_backend()} devices={first.devices} {seeds_text}: {config.num_envs} parallel "
           f"episodes x {first.iterations} iterations (model-only warm-up: the first {config.model_warmup})")
     print(f"[domcur-jax] {presets.start_note(first.preset_name, first.measured, jax.default_backend())}")
-    mesh = sharding.make_mesh(first.devices) if first.devices > 1 else None
-    init_fn, train_step = make_train(env, config, buffer_episodes=buffer_episodes(first, env), mesh=mesh)
+
+
+def _start_states(plan: RunPlan | SeedGroupPlan, env: envs.Env, mesh: jax.sharding.Mesh | None,
+                  warm_start: WarmStart | None) -> tuple[SeedBatch, list[TrainState]]:
+    """The seeds' batched train_step and each run's start state (fresh, warm-started or resumed);
+    a --seeds directory gets its seed list first."""
+    runs = runs_of(plan)
+    first, is_batch = runs[0], isinstance(plan, SeedGroupPlan)
+    init_fn, train_step = make_train(env, first.train_config, buffer_episodes=buffer_episodes(first, env), mesh=mesh)
     batch = SeedBatch.build(init_fn, train_step, is_batch)
     fresh = batch.split(batch.init(seed_keys([r.seed for r in runs])), len(runs))
     if is_batch and is_primary():
         plan.out.mkdir(parents=True, exist_ok=True)
         (plan.out / SEEDS_FILE).write_text(json.dumps({"seeds": plan.seeds}, indent=2))
-    starts = [start_state(r, f, warm_start) for r, f in zip(runs, fresh)]
+    return batch, [start_state(r, f, warm_start) for r, f in zip(runs, fresh)]
+
+
+def _common_start(plan: RunPlan | SeedGroupPlan, starts: list[TrainState]) -> int:
+    """The iteration every run starts from; seeds checkpointed at different ones are refused."""
     begun = {int(s.iteration) for s in starts}
     if len(begun) > 1:
         raise UsageError(f"--resume {plan.out}: the seeds' checkpoints are at different iterations "
-                         f"({', '.join(f'seed {r.seed}: {int(s.iteration)}' for r, s in zip(runs, starts))}); "
+                         f"({', '.join(f'seed {r.seed}: {int(s.iteration)}' for r, s in zip(runs_of(plan), starts))}); "
                          "resume the seed directories one by one")
-    start = begun.pop()
-    if first.resume:
-        print(f"[domcur-jax] resuming at iteration {start} of {first.iterations}")
-    files = [RunFiles(r, config.num_envs * env.episode_length, start) for r in runs]
+    return begun.pop()
+
+
+def _train_segment(plan: RunPlan | SeedGroupPlan, env: envs.Env, batch: SeedBatch, starts: list[TrainState],
+                   start: int, on_state: Callable[[TrainState], None] | None,
+                   stop: StopRequest | None) -> tuple[list[TrainState], list[RunFiles], float]:
+    """Train every run from ``start`` to the last iteration, then write its final checkpoint and policy;
+    returns (final states, the runs' files, this segment's seconds). A stop request raises ``Stopped``."""
+    runs = runs_of(plan)
+    first = runs[0]
+    files = [RunFiles(r, first.train_config.num_envs * env.episode_length, start) for r in runs]
     segment_start = time.time()
     ts, done = _train(batch, batch.join(starts), files, start, first.iterations, on_state, stop)
     if done < first.iterations:
@@ -153,8 +184,13 @@ def _execute(plan: RunPlan | SeedGroupPlan, warm_start: WarmStart | None,
     states = batch.split(ts, len(runs))
     for f, s in zip(files, states):
         f.finish(s)
-    segment_s = time.time() - segment_start
+    return states, files, time.time() - segment_start
 
+
+def _summarise_runs(runs: list[RunPlan], env: envs.Env, mesh: jax.sharding.Mesh | None, states: list[TrainState],
+                    files: list[RunFiles], segment_s: float) -> list[dict]:
+    """Each run's summary and figures, from evaluation episodes of its policy and of random actions."""
+    first, config = runs[0], runs[0].train_config
     eval_env = evaluation_env(env, first.eval_steps)
     # Whole on every device: the summaries read the episodes on the host (of every process).
     whole = None if mesh is None else jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
@@ -165,14 +201,21 @@ def _execute(plan: RunPlan | SeedGroupPlan, warm_start: WarmStart | None,
     for r, s, f in zip(runs, states, files):
         with writing("the summary and figures", r.out, f.error_log):
             summaries.append(summarise(r, eval_env, collect, s, f, f.wall_offset + segment_s, random_collect))
+    return summaries
+
+
+def _report(plan: RunPlan | SeedGroupPlan, summaries: list[dict]) -> dict:
+    """Print each run's summary (and warning); for several seeds write and print the aggregate.
+    Returns the one run's summary, or the aggregate."""
+    runs = runs_of(plan)
     for summary in summaries:
         print(json.dumps({k: v for k, v in summary.items() if k != "final_metrics"}, indent=2))
         if "warning" in summary:
             print(f"[domcur-jax] warning: {summary['warning']}")
-    if not is_batch:
-        print(f"[domcur-jax] run directory: {first.out}")
+    if not isinstance(plan, SeedGroupPlan):
+        print(f"[domcur-jax] run directory: {runs[0].out}")
         return summaries[0]
-    aggregate = seeds_summary(first.env_name, summaries)
+    aggregate = seeds_summary(runs[0].env_name, summaries)
     if is_primary():
         keep_earlier_results(plan.out, ["summary.json"])
         (plan.out / "summary.json").write_text(json.dumps(aggregate, indent=2))
