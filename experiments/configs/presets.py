@@ -143,9 +143,9 @@ def _findbox(name: str) -> Preset:
                         "scale needs a GPU)",
             env_overrides=FINDBOX_START,
             measured={
-                "cpu": "the box touched in 91 / 91 % of evaluation episodes, seeds 0 and 1 trained "
-                       "together, and in 58 % by this command's seed 0 alone (2 cores, 2026-12-22; "
-                       "random actions touch it in about 10 %)",
+                "cpu": "the box touched in 91 / 91 / 100 / 1 % of evaluation episodes, seeds 0-3 trained "
+                       "in pairs, and in 58 % by this command's seed 0 alone (2 cores, 2026-12-22; "
+                       "random actions touch it in about 10 %): it spreads widely over seeds",
             },
         )
     # The cpu preset x4 by the size rule (benchmarks/variants/findbox_gpu_rule.json): 4x the
