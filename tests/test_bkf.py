@@ -330,6 +330,12 @@ def _random_walk_pairs(key, xi, steps):
     return oa, aa, ob, ab
 
 
+# Adam steps of the honeypot models. The causal loss scores one belief per target, fewer
+# scored pairs per step than the pair loss, so it gets more; its margins at these counts are
+# in benchmarks/HISTORY.md#the-test-suites-time-cpu.
+CAUSAL_STEPS, PAIR_STEPS = 2500, 2000
+
+
 @functools.lru_cache(maxsize=4)
 def trained_spots_model(prediction="affine", context="pair", window=None):
     """A BKF trained with one of the shipped Eq. 6 losses on the data it learns spots from:
@@ -364,7 +370,7 @@ def trained_spots_model(prediction="affine", context="pair", window=None):
             updates, opt_state = optimizer.update(grads, opt_state, nets)
             return (optax.apply_updates(nets, updates), opt_state), None
 
-        steps = 4000 if context == "causal" else 2000  # one belief per target: fewer scored pairs per step
+        steps = CAUSAL_STEPS if context == "causal" else PAIR_STEPS
         return jax.lax.scan(step, (nets, optimizer.init(nets)), jax.random.split(jax.random.PRNGKey(0), steps))[0][0]
 
     return model, p.replace(nets=run(p.nets))
