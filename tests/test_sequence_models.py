@@ -166,3 +166,18 @@ def test_validation_fraction_is_checked():
         sm.IdentifierConfig(validation_fraction=1.0)
     with pytest.raises(ValueError, match="eval_every must be a positive integer"):
         sm.NextStateConfig(eval_every=0)
+
+
+@pytest.mark.parametrize("train", [sm.train_identifier, sm.train_next_state])
+def test_fits_of_equal_models_on_same_shaped_data_share_one_compiled_update(train):
+    """One model per collector and seed: the second fit reuses the first's traced update, and a
+    fit on other data of the same shapes gets that data's own result."""
+    from domcur_jax.evaluation import fitting
+
+    config = dataclasses.replace(train.__defaults__[0], pre_hidden=(8,), lstm_size=4, post_hidden=(8,), steps=3,
+                                 eval_every=1, seed=5)
+    first = train(synthetic(12, t=6, seed=1), config)
+    updates, validations = fitting._update._cache_size(), fitting._validation_loss._cache_size()
+    again = train(synthetic(12, t=6, seed=2), config)
+    assert fitting._update._cache_size() == updates and fitting._validation_loss._cache_size() == validations
+    assert not np.allclose(first.losses, again.losses)

@@ -153,6 +153,35 @@ def validation_lengths(context_steps: int) -> jax.Array:
     return jnp.asarray(sorted({int(round(f * context_steps)) for f in VALIDATION_FRACTIONS}), jnp.int32)
 
 
+@dataclasses.dataclass(frozen=True)
+class _ContextLoss:
+    """The context predictor's training loss: random context lengths while training, the fixed
+    ``validation_lengths`` when ``key`` is None. Hashable, so that fits of equal nets and settings
+    share one compiled update (``fitting.fit``)."""
+
+    net: ContextPredictor
+    input_noise: float
+    lengths_per_episode: int
+    steps: int
+    fixed_lengths: tuple[int, ...]
+
+    def __call__(self, params, batch, w, key):
+        ctx, sa, target = batch
+        if key is None:
+            fixed = jnp.asarray(self.fixed_lengths, jnp.int32)
+            lengths = jnp.broadcast_to(fixed, (ctx.shape[0], fixed.size))
+        else:
+            k_len, k_noise = jax.random.split(key)
+            lengths = jax.random.randint(k_len, (ctx.shape[0], self.lengths_per_episode), 0, self.steps + 1)
+            if self.input_noise > 0:
+                k1, k2 = jax.random.split(k_noise)
+                ctx = ctx + self.input_noise * jax.random.normal(k1, ctx.shape)
+                sa = sa + self.input_noise * jax.random.normal(k2, sa.shape)
+        pred = self.net.apply(params, ctx, lengths, sa)  # (B, M, K, obs)
+        err = jnp.mean((pred - target[:, None]) ** 2, axis=(1, 2, 3))  # (B,)
+        return jnp.sum(w * err) / jnp.maximum(jnp.sum(w), 1e-12)
+
+
 def train_context_predictor(
     context: Episodes, targets: ReferenceTargets, config: ContextPredictionConfig = ContextPredictionConfig(),
     progress: bool = False,
@@ -168,23 +197,8 @@ def train_context_predictor(
     net = ContextPredictor(obs_size, config.pre_hidden, config.lstm_size, config.post_hidden)
     key_init, key_train = jax.random.split(jax.random.PRNGKey(config.seed))
     params = net.init(key_init, data[0][:1], jnp.zeros((1, 1), jnp.int32), data[1][:1])
-    fixed_lengths = validation_lengths(steps)
-
-    def loss_fn(params, batch, w, key):
-        ctx, sa, target = batch
-        if key is None:
-            lengths = jnp.broadcast_to(fixed_lengths, (ctx.shape[0], fixed_lengths.size))
-        else:
-            k_len, k_noise = jax.random.split(key)
-            lengths = jax.random.randint(k_len, (ctx.shape[0], config.lengths_per_episode), 0, steps + 1)
-            if config.input_noise > 0:
-                k1, k2 = jax.random.split(k_noise)
-                ctx = ctx + config.input_noise * jax.random.normal(k1, ctx.shape)
-                sa = sa + config.input_noise * jax.random.normal(k2, sa.shape)
-        pred = net.apply(params, ctx, lengths, sa)  # (B, M, K, obs)
-        err = jnp.mean((pred - target[:, None]) ** 2, axis=(1, 2, 3))  # (B,)
-        return jnp.sum(w * err) / jnp.maximum(jnp.sum(w), 1e-12)
-
+    loss_fn = _ContextLoss(net, config.input_noise, config.lengths_per_episode, steps,
+                           tuple(int(n) for n in validation_lengths(steps)))
     params, losses, validation = fit(loss_fn, params, data, weights, config, key_train, progress, "context")
     return TrainedContextPredictor(params, *stats, losses, validation, config, obs_size)
 

@@ -8,6 +8,7 @@ early by ``early_stopping.Patience`` when the config sets ``patience``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Callable
 
 import jax
@@ -46,11 +47,13 @@ def stopping_rule(config: Any) -> Patience | None:
     return Patience(config.patience, config.min_rel_improvement)
 
 
-def _optimizer(config: Any) -> optax.GradientTransformation:
-    """Global-norm gradient clipping, then AdamW with an injected (decayable) learning rate."""
+@functools.lru_cache(maxsize=None)
+def _optimizer(max_grad_norm: float, learning_rate: float, weight_decay: float) -> optax.GradientTransformation:
+    """Global-norm gradient clipping, then AdamW with an injected (decayable) learning rate; one
+    object per setting, so that ``_update``'s compiled program is reused across fits."""
     return optax.chain(
-        optax.clip_by_global_norm(config.max_grad_norm),
-        optax.inject_hyperparams(optax.adamw)(learning_rate=config.learning_rate, weight_decay=config.weight_decay),
+        optax.clip_by_global_norm(max_grad_norm),
+        optax.inject_hyperparams(optax.adamw)(learning_rate=learning_rate, weight_decay=weight_decay),
     )
 
 
@@ -61,23 +64,27 @@ def _split(data: tuple, weights: jax.Array, config: Any) -> tuple[tuple[tuple, j
     return take(fit_idx), take(val_idx)
 
 
-def _update_fn(loss_fn: Callable, tx: optax.GradientTransformation, data: tuple, weights: jax.Array,
-               batch_size: int) -> Callable[[Any, Any, jax.Array], tuple[Any, Any, jax.Array]]:
-    """(params, opt_state, key) -> (params, opt_state, loss): one jitted update on ``batch_size``
-    episodes of ``data`` drawn without replacement (all of them when there are no more)."""
-    n = int(weights.shape[0])
+# ``loss_fn`` is static: a hashable loss (a frozen dataclass) equal to an earlier fit's reuses
+# its traced and compiled update, so fitting one model per collector and seed traces it once.
+@functools.partial(jax.jit, static_argnames=("loss_fn", "tx", "batch_size"))
+def _update(params: Any, opt_state: Any, key: jax.Array, data: tuple, weights: jax.Array, *, loss_fn: Callable,
+            tx: optax.GradientTransformation, batch_size: int) -> tuple[Any, Any, jax.Array]:
+    """One update on ``batch_size`` episodes of ``data`` drawn without replacement (all of them
+    when there are no more): (params, opt_state, loss)."""
+    n = weights.shape[0]
     b = min(batch_size, n)
+    k_batch, k_noise = jax.random.split(key)
+    idx = jax.random.choice(k_batch, n, (b,), replace=False) if b < n else jnp.arange(n)
+    batch = jax.tree.map(lambda x: x[idx], data)
+    loss, grads = jax.value_and_grad(loss_fn)(params, batch, weights[idx], k_noise)
+    updates, opt_state = tx.update(grads, opt_state, params)
+    return optax.apply_updates(params, updates), opt_state, loss
 
-    @jax.jit
-    def update(params, opt_state, key, data, weights):
-        k_batch, k_noise = jax.random.split(key)
-        idx = jax.random.choice(k_batch, n, (b,), replace=False) if b < n else jnp.arange(n)
-        batch = jax.tree.map(lambda x: x[idx], data)
-        loss, grads = jax.value_and_grad(loss_fn)(params, batch, weights[idx], k_noise)
-        updates, opt_state = tx.update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), opt_state, loss
 
-    return lambda params, opt_state, key: update(params, opt_state, key, data, weights)
+@functools.partial(jax.jit, static_argnames="loss_fn")
+def _validation_loss(params: Any, data: tuple, weights: jax.Array, *, loss_fn: Callable) -> jax.Array:
+    """The loss without noise (key None) on the validation split, passed in rather than baked in."""
+    return loss_fn(params, data, weights, None)
 
 
 def _with_learning_rate(opt_state: Any, factor: float) -> Any:
@@ -123,10 +130,8 @@ class _Checks:
 
 def _validation_checks(loss_fn: Callable, val_data: tuple, val_weights: jax.Array, config: Any,
                        params: Any) -> _Checks:
-    """No checks yet: the jitted noise-free validation loss and the config's stopping rule."""
-    # The validation set is an argument, not a closed-over constant baked into the program.
-    validation_loss = jax.jit(lambda params, data, weights: loss_fn(params, data, weights, None))
-    return _Checks(lambda params: float(validation_loss(params, val_data, val_weights)),
+    """No checks yet: the noise-free validation loss and the config's stopping rule."""
+    return _Checks(lambda params: float(_validation_loss(params, val_data, val_weights, loss_fn=loss_fn)),
                    int(val_weights.shape[0]) > 0, PlateauTracker(stopping_rule(config)), params)
 
 
@@ -175,9 +180,10 @@ def fit(
     where ``early_stopping.Patience`` fires -- unless ``config.lr_decays`` are left: then the
     learning rate is multiplied by ``config.lr_decay_factor``, training goes on from the kept
     (best) parameters and the patience count restarts."""
-    tx = _optimizer(config)
+    tx = _optimizer(config.max_grad_norm, config.learning_rate, config.weight_decay)
     (data, weights), (val_data, val_weights) = _split(data, weights, config)
-    update = _update_fn(loss_fn, tx, data, weights, config.batch_size)
+    update = functools.partial(_update, data=data, weights=weights, loss_fn=loss_fn, tx=tx,
+                               batch_size=config.batch_size)
     checks = _validation_checks(loss_fn, val_data, val_weights, config, params)
     opt_state = tx.init(params)
     if checks.validating:

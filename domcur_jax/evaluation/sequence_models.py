@@ -229,6 +229,39 @@ def _weighted_mean(per_episode: jax.Array, weights: jax.Array) -> jax.Array:
     return jnp.sum(weights * per_episode) / jnp.maximum(jnp.sum(weights), 1e-12)
 
 
+@dataclasses.dataclass(frozen=True)
+class _IdentifierLoss:
+    """The identifier's training loss (module docstring, "Loss"); hashable, so that fits of equal
+    nets and settings share one compiled update (``fitting.fit``)."""
+
+    net: XiIdentifier
+    input_noise: float
+
+    def __call__(self, params, batch, w, key):
+        x, target = batch
+        if self.input_noise > 0 and key is not None:
+            x = x + self.input_noise * jax.random.normal(key, x.shape)
+        err = jnp.sum((self.net.apply(params, x) - target[:, None]) ** 2, axis=-1)  # (B, T)
+        return _weighted_mean(jnp.mean(err, axis=1), w)
+
+
+@dataclasses.dataclass(frozen=True)
+class _NextStateLoss:
+    """The next-state predictor's training loss, hashable like ``_IdentifierLoss``."""
+
+    net: NextStatePredictor
+    input_noise: float
+
+    def __call__(self, params, batch, w, key):
+        transitions, state_action, target = batch
+        if self.input_noise > 0 and key is not None:
+            k1, k2 = jax.random.split(key)
+            transitions = transitions + self.input_noise * jax.random.normal(k1, transitions.shape)
+            state_action = state_action + self.input_noise * jax.random.normal(k2, state_action.shape)
+        err = jnp.mean((self.net.apply(params, transitions, state_action) - target) ** 2, axis=-1)  # (B, T)
+        return _weighted_mean(jnp.mean(err, axis=1), w)
+
+
 def train_identifier(
     train_ds: Episodes, config: IdentifierConfig = IdentifierConfig(), progress: bool = False
 ) -> TrainedIdentifier:
@@ -243,13 +276,7 @@ def train_identifier(
     key_init, key_train = jax.random.split(jax.random.PRNGKey(config.seed))
     params = net.init(key_init, data[0][:1])
 
-    def loss_fn(params, batch, w, key):
-        x, target = batch
-        if config.input_noise > 0 and key is not None:
-            x = x + config.input_noise * jax.random.normal(key, x.shape)
-        err = jnp.sum((net.apply(params, x) - target[:, None]) ** 2, axis=-1)  # (B, T)
-        return _weighted_mean(jnp.mean(err, axis=1), w)
-
+    loss_fn = _IdentifierLoss(net, config.input_noise)
     params, losses, validation = fit(loss_fn, params, data, weights, config, key_train, progress, "identify")
     return TrainedIdentifier(params, input_stats, xi_stats, losses, validation, config, int(xi.shape[1]))
 
@@ -280,15 +307,7 @@ def train_next_state(
     key_init, key_train = jax.random.split(jax.random.PRNGKey(config.seed))
     params = net.init(key_init, data[0][:1], data[1][:1])
 
-    def loss_fn(params, batch, w, key):
-        transitions, state_action, target = batch
-        if config.input_noise > 0 and key is not None:
-            k1, k2 = jax.random.split(key)
-            transitions = transitions + config.input_noise * jax.random.normal(k1, transitions.shape)
-            state_action = state_action + config.input_noise * jax.random.normal(k2, state_action.shape)
-        err = jnp.mean((net.apply(params, transitions, state_action) - target) ** 2, axis=-1)  # (B, T)
-        return _weighted_mean(jnp.mean(err, axis=1), w)
-
+    loss_fn = _NextStateLoss(net, config.input_noise)
     params, losses, validation = fit(loss_fn, params, data, weights, config, key_train, progress, "next-state")
     return TrainedNextState(params, *stats, losses, validation, config, obs_size)
 
