@@ -159,6 +159,11 @@ def _findbox(name: str) -> Preset:
         iterations=180,
         description="GPU run: the cpu preset x4 (128 parallel episodes x 180 iterations)",
         env_overrides=FINDBOX_START,
+        measured={
+            "gpu": "the box touched in 100 / 99 / 63 / 73 % of evaluation episodes, seeds 0-3 in one "
+                   "vmapped run with --deterministic (NVIDIA H100, 2026-12-22; random actions about 10 %); "
+                   "seed 0's Table I: 0.054 m against random reach's 0.096 m",
+        },
     )
 
 
