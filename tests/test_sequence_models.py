@@ -10,6 +10,7 @@ import jax
 import numpy as np
 import pytest
 
+from domcur_jax.evaluation import fitting
 from domcur_jax.evaluation import sequence_models as sm
 from domcur_jax.evaluation.dataset import TransitionDataset, split
 
@@ -168,14 +169,12 @@ def test_validation_fraction_is_checked():
         sm.NextStateConfig(eval_every=0)
 
 
-@pytest.mark.parametrize("train", [sm.train_identifier, sm.train_next_state])
-def test_fits_of_equal_models_on_same_shaped_data_share_one_compiled_update(train):
+@pytest.mark.parametrize("train, config_type", [(sm.train_identifier, sm.IdentifierConfig),
+                                                (sm.train_next_state, sm.NextStateConfig)])
+def test_fits_of_equal_models_on_same_shaped_data_share_one_compiled_update(train, config_type):
     """One model per collector and seed: the second fit reuses the first's traced update, and a
     fit on other data of the same shapes gets that data's own result."""
-    from domcur_jax.evaluation import fitting
-
-    config = dataclasses.replace(train.__defaults__[0], pre_hidden=(8,), lstm_size=4, post_hidden=(8,), steps=3,
-                                 eval_every=1, seed=5)
+    config = config_type(pre_hidden=(8,), lstm_size=4, post_hidden=(8,), steps=3, eval_every=1, seed=5)
     first = train(synthetic(12, t=6, seed=1), config)
     updates, validations = fitting._update._cache_size(), fitting._validation_loss._cache_size()
     again = train(synthetic(12, t=6, seed=2), config)

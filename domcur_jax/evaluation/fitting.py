@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import struct
+from tqdm import tqdm
 
 from domcur_jax.evaluation.early_stopping import Patience, PlateauTracker
 
@@ -139,8 +140,6 @@ def _train(update: Callable, checks: _Checks, params: Any, opt_state: Any, confi
            progress: bool, desc: str) -> tuple[Any, list[jax.Array], int, list[int]]:
     """Update ``step`` with ``fold_in(key, step)`` until ``config.steps`` or the rule stops it with
     no decay left; returns (params, the loss of every update, updates done, updates at each decay)."""
-    from tqdm import tqdm
-
     losses, done, decayed_at = [], 0, []
     with tqdm(total=config.steps, desc=desc, disable=not progress, dynamic_ncols=True) as bar:
         for step in range(config.steps):
