@@ -179,7 +179,7 @@ def copy_run_files(runs: Path, dest: Path) -> None:
 
 def findbox_train(out: Path, left: float, ctx: Context, run_number: int = 1) -> None:
     log = out / "log.txt"
-    runs = ctx.findbox_runs if run_number == 1 else ctx.work / f"findbox-seeds-run{run_number}"
+    runs = ctx.findbox_runs if run_number == 1 else ctx.work / f"findbox-seeds-run{run_number}"  # findbox_eval reads both
     started = time.time()
     run(python("-m", "experiments.run", "--env", "findbox", *ctx.sizes.findbox_train, "--seeds", *ctx.sizes.seeds,
                "--deterministic", "--checkpoint-every", "0", "--out", str(runs)), log, left - 30)
@@ -193,7 +193,10 @@ def findbox_repeat(out: Path, left: float, ctx: Context) -> None:
 
 
 def findbox_eval(out: Path, left: float, ctx: Context) -> None:
-    runs = ctx.findbox_runs if (ctx.findbox_runs / "seed0" / "config.json").is_file() else ctx.policies
+    """Tables I and II on seed 0's policy: this session's findbox_train, else its findbox_repeat,
+    else ``--policies``."""
+    trained = (ctx.findbox_runs, ctx.work / "findbox-seeds-run2")
+    runs = next((r for r in trained if (r / "seed0" / "config.json").is_file()), ctx.policies)
     if runs is None or not (runs / "seed0" / "config.json").is_file():
         (out / "log.txt").write_text("[session] no findbox policies: run findbox_train first or pass --policies\n")
         return
