@@ -161,8 +161,8 @@ def _findbox(name: str) -> Preset:
         env_overrides=FINDBOX_START,
         measured={
             "gpu": "the box touched in 100 / 99 / 63 / 73 % of evaluation episodes, seeds 0-3 in one "
-                   "vmapped run with --deterministic (NVIDIA H100, 2026-12-22; random actions about 10 %); "
-                   "seed 0's Table I: 0.054 m against random reach's 0.096 m",
+                   "vmapped run with --deterministic, twice (NVIDIA H100, 2026-12-22; random actions about "
+                   "10 %); seed 0's Table I over 2 evaluation seeds: 0.055 m against random reach's 0.095 m",
         },
     )
 
