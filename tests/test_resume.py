@@ -1,4 +1,5 @@
 """experiments.run: resuming, interrupting and the logs across segments (tiny spots runs)."""
+import gc
 import json
 import os
 import shutil
@@ -145,7 +146,7 @@ def test_bad_directories_are_one_line_exit_2(tmp_path, finished, capsys, monkeyp
 
 
 def test_sigint_checkpoints_hints_and_resumes_bitwise(tmp_path, capsys):
-    n = 10
+    n = 4  # a stop after the first logged iteration leaves at least one to resume
     code, _, err = call(TINY + ["--iterations", n, "--out", tmp_path / "straight"], capsys)
     assert code == 0, err
 
@@ -203,6 +204,7 @@ def test_truncated_newest_checkpoint_falls_back_to_the_previous(tmp_path, capsys
     assert (out_dir / "checkpoints.unreadable" / "3").is_dir()  # set aside, not deleted
     assert (out_dir / "summary.iteration3.json").is_file()  # the 3-iteration results are kept
     assert json.loads((out_dir / "summary.json").read_text())["iterations"] == 4
+    gc.collect()  # a coroutine the failed read left behind would be collected, and reported, here
 
 
 def test_sigterm_stops_like_sigint(tmp_path, capsys, monkeypatch):
