@@ -160,10 +160,10 @@ class RunFiles:
             for key, value in metrics.items():
                 self.writer.add_scalar(f"train/{key}", value, iteration)
 
-    def periodic_checkpoint(self, ts: TrainState, iteration: int) -> None:
+    def checkpoint_due(self, iteration: int) -> bool:
+        """Whether ``--checkpoint-every`` asks for a checkpoint after ``iteration``."""
         every = self.plan.checkpoint_every
-        if every and iteration % every == 0:
-            self.save(ts)
+        return bool(every) and iteration % every == 0
 
     def save(self, ts: TrainState) -> None:
         if self.plan.checkpoint_every:

@@ -61,17 +61,19 @@ def _train(batch: SeedBatch, ts: TrainState, files: list[RunFiles], start: int, 
             if on_state is not None:
                 on_state(ts)
             raw = jax.device_get(raw)
-            states = batch.split(ts, len(files))
-            for f, m, s in zip(files, batch.split(raw, len(files)), states):
+            for f, m in zip(files, batch.split_host(raw, len(files))):
                 f.record(iteration, m, time.time() - t0)
-                f.periodic_checkpoint(s, iteration)
+            stopping = stop is not None and stop.requested and iteration < iterations
+            # Each run's state is sliced out of the seed batch only when it is written.
+            if stopping or files[0].checkpoint_due(iteration):
+                for f, s in zip(files, batch.split(ts, len(files))):
+                    f.save(s)
             bar.set_postfix(model_loss=f"{files[0].metrics['model_loss']:.3f}",
                             r_cur=f"{files[0].metrics['r_cur']:.4f}",
                             ret=f"{files[0].metrics['episode_return']:.3g}")
             bar.update(1)
-            if stop is not None and stop.requested and iteration < iterations:
-                for f, s in zip(files, states):
-                    f.save(s)
+            if stopping:
+                for f in files:
                     f.close()
                 return ts, iteration
     return ts, iterations

@@ -25,6 +25,9 @@ def seed_slice(tree: Any, i: int) -> Any:
     return jax.tree.map(lambda x: x[i], tree)
 
 
+_device_seed_slice = jax.jit(seed_slice)  # i traced: one compile serves every seed
+
+
 @dataclasses.dataclass(frozen=True)
 class SeedBatch:
     """The runs one training loop steps: one plain train_step, or a vmapped batch of seeds."""
@@ -40,7 +43,12 @@ class SeedBatch:
         return cls(lambda keys: init_fn(keys[0]), train_step, False)
 
     def split(self, tree: Any, count: int) -> list:
-        """Each run's part of ``tree`` (``count`` of them)."""
+        """Each run's part of a tree of device arrays (``count`` of them), each sliced in one
+        compiled call rather than one dispatch per leaf."""
+        return [_device_seed_slice(tree, i) for i in range(count)] if self.is_batch else [tree]
+
+    def split_host(self, tree: Any, count: int) -> list:
+        """The same for a tree on the host (numpy arrays): plain indexing."""
         return [seed_slice(tree, i) for i in range(count)] if self.is_batch else [tree]
 
     def join(self, trees: list) -> Any:
