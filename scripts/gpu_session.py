@@ -12,6 +12,10 @@ it ends (small JSON, figures and lean policy exports; never full checkpoints):
   findbox_eval   Tables I and II of findbox over 2 evaluation seeds on seed 0's domain-curiosity
                  policy, from this session's findbox_train or from ``--policies`` (an unpacked
                  findbox_train)
+  findbox_identifier_data
+                 benchmarks.findbox_table1_split of domain curiosity's data on the same policy
+                 with 4000 and 8000 episodes: whether the Table I identifier, which reads half of
+                 what the contact points hold at 2000 episodes, reads more with more episodes
   peers          benchmarks.peers: findbox at 2048 envs, spots at 4096 and 16384; Brax's PPO
                  with episode-length unrolls and with 10-step unrolls at the same gradient work
   profile        benchmarks.profile_step: a jax.profiler trace of the train_step (PPO phase,
@@ -72,6 +76,8 @@ class Sizes:
     seeds: tuple[str, ...]  # findbox_train's seeds, trained as one vmapped train_step
     findbox_train: tuple[str, ...]
     findbox_eval: tuple[str, ...]
+    identifier_data: tuple[str, ...]  # findbox_identifier_data's split size arguments
+    identifier_episodes: tuple[str, ...]  # its episode counts, one split each
     peers_findbox: tuple[str, ...]
     peers_spots: tuple[str, ...]
     profile_spots: tuple[str, ...]
@@ -92,7 +98,7 @@ class Context:
 
     sizes: Sizes
     work: Path  # run directories too large to bring back (``--work``)
-    policies: Path | None = None  # findbox_eval: a findbox_train 'runs' folder of an earlier session
+    policies: Path | None = None  # findbox_eval's and findbox_identifier_data's: an earlier findbox_train 'runs' folder
     variants: Path | None = None  # the grids' variants file, instead of ``Sizes.grid_variants``
     parallel_variants: bool = False  # the grids: one seed_sweep process per variant, all at once
 
@@ -102,13 +108,15 @@ class Context:
 
 
 GPU = Sizes(
-    expected_s={"findbox_train": 420, "findbox_repeat": 420, "findbox_eval": 480, "peers": 420, "profile": 420,
+    expected_s={"findbox_train": 420, "findbox_repeat": 420, "findbox_eval": 480, "findbox_identifier_data": 540, "peers": 420, "profile": 420,
                 "findbox_grid": 330, "spots_grid": 540, **dict.fromkeys(FETCHSLIDE_TRAIN_STEPS, 480), "fetchslide": 540, "spots": 480, "findbox_probe": 240,
                 "env_throughput": 280},  # on one H100 or H200
 
     seeds=("0", "1", "2", "3"),
     findbox_train=("--preset", "gpu"),
     findbox_eval=("--preset", "gpu", "--seeds", "2", "--episodes", "2000", "--evaluator-steps", "1500"),
+    identifier_data=("--preset", "gpu", "--identifier-steps", "1500"),
+    identifier_episodes=("4000", "8000"),
     peers_findbox=("--num-envs", "2048"),
     peers_spots=("--num-envs", "4096", "16384"),
     profile_spots=("--num-envs", "4096", "--warmup", "2", "--iterations", "3"),
@@ -128,6 +136,8 @@ SMOKE = Sizes(
     findbox_train=("--preset", "cpu", "--iterations", "2", "--num-envs", "4", "--eval-episodes", "2",
                    "--eval-steps", "5"),
     findbox_eval=("--preset", "cpu", "--seeds", "1", "--episodes", "10", "--evaluator-steps", "2", "--episode-length", "20"),
+    identifier_data=("--preset", "cpu", "--identifier-steps", "2", "--episode-length", "20", "--resolution", "0.05"),
+    identifier_episodes=("8", "10"),
     peers_findbox=("--preset", "cpu", "--num-envs", "4", "--quick"),
     peers_spots=("--preset", "cpu", "--num-envs", "8", "--quick"),
     profile_spots=("--preset", "cpu", "--num-envs", "8", "--warmup", "1", "--iterations", "2"),
@@ -192,17 +202,39 @@ def findbox_repeat(out: Path, left: float, ctx: Context) -> None:
     findbox_train(out, left, ctx, run_number=2)
 
 
-def findbox_eval(out: Path, left: float, ctx: Context) -> None:
-    """Tables I and II on seed 0's policy: this session's findbox_train, else its findbox_repeat,
-    else ``--policies``."""
+def findbox_seed0(out: Path, ctx: Context) -> Path | None:
+    """Seed 0's findbox run directory: this session's findbox_train, else its findbox_repeat,
+    else ``--policies``; None (and the step's log says so) when there is none."""
     trained = (ctx.findbox_runs, ctx.work / "findbox-seeds-run2")
     runs = next((r for r in trained if (r / "seed0" / "config.json").is_file()), ctx.policies)
     if runs is None or not (runs / "seed0" / "config.json").is_file():
         (out / "log.txt").write_text("[session] no findbox policies: run findbox_train first or pass --policies\n")
+        return None
+    return runs / "seed0"
+
+
+def findbox_eval(out: Path, left: float, ctx: Context) -> None:
+    """Tables I and II on seed 0's policy."""
+    seed0 = findbox_seed0(out, ctx)
+    if seed0 is not None:
+        run(python("-m", "experiments.evaluate", "--env", "findbox", *ctx.sizes.findbox_eval, "--runs", str(seed0),
+                   "--collectors", "random", "random_reach", "domain_curiosity", "box_reach",
+                   "--out", str(out / "evaluation")), out / "log.txt", left - 20)
+
+
+def findbox_identifier_data(out: Path, left: float, ctx: Context) -> None:
+    """Table I split of seed 0's domain-curiosity data at each of the episode counts, smallest first
+    (each given the time left in proportion to its count)."""
+    seed0 = findbox_seed0(out, ctx)
+    if seed0 is None:
         return
-    run(python("-m", "experiments.evaluate", "--env", "findbox", *ctx.sizes.findbox_eval, "--runs", str(runs / "seed0"),
-               "--collectors", "random", "random_reach", "domain_curiosity", "box_reach",
-               "--out", str(out / "evaluation")), out / "log.txt", left - 20)
+    deadline = time.time() + left - 20
+    counts = [int(n) for n in ctx.sizes.identifier_episodes]
+    for i, n in enumerate(counts):
+        share = n / sum(counts[i:])
+        run(python("-m", "benchmarks.findbox_table1_split", "--runs", str(seed0), "--collectors", "domain_curiosity",
+                   "--episodes", str(n), *ctx.sizes.identifier_data, "--out", str(out / f"split_{n}_episodes.json")),
+            out / "log.txt", share * (deadline - time.time()))
 
 
 def peers(out: Path, left: float, ctx: Context) -> None:
@@ -351,6 +383,7 @@ def env_throughput(out: Path, left: float, ctx: Context) -> None:
 
 
 STEPS = {"findbox_train": findbox_train, "findbox_repeat": findbox_repeat, "findbox_eval": findbox_eval,
+         "findbox_identifier_data": findbox_identifier_data,
          "peers": peers, "profile": profile, "findbox_grid": grid("findbox"), "spots_grid": grid("spots"),
          **{f"fetchslide_train_{m}": fetchslide_train(m) for m in FETCHSLIDE_METHODS}, "fetchslide": fetchslide,
          "spots": spots, "findbox_probe": findbox_probe, "env_throughput": env_throughput}
@@ -361,7 +394,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("out", help="folder for the packed results (created)")
     p.add_argument("--seconds", type=float, default=570.0, help="time budget of the whole session (default 570)")
     p.add_argument("--steps", nargs="+", choices=list(STEPS), default=list(STEPS), help="steps to run, in order")
-    p.add_argument("--policies", type=Path, help="findbox_eval: a findbox_train 'runs' folder from an earlier session")
+    p.add_argument("--policies", type=Path,
+                   help="findbox_eval, findbox_identifier_data: a findbox_train 'runs' folder from an earlier session")
     p.add_argument("--variants", type=Path, help="findbox_grid / spots_grid: this variants file instead of the env's")
     p.add_argument("--parallel-variants", action="store_true",
                    help="findbox_grid / spots_grid: one process per variant, all at once")

@@ -270,3 +270,38 @@ def test_parallel_variants_run_one_sweep_per_variant_at_once(session, tmp_path, 
         assert command[command.index("--json") + 1].endswith(f"findbox_grid{i}.jsonl")
         assert "--deterministic" in command and (step / f"log{i}.txt").is_file()
     assert (step / "exit_codes").read_text().splitlines()[0].startswith("0 ")
+
+
+def test_identifier_data_splits_seed0s_domain_curiosity_data_at_each_episode_count(session, tmp_path, monkeypatch):
+    """findbox_identifier_data: one findbox_table1_split per episode count, smallest first, on
+    the --policies run's seed 0 and domain curiosity alone, each into its own JSON (commands faked);
+    without policies it says so and runs nothing."""
+    commands = []
+
+    def fake_run(command, log, timeout):
+        commands.append((command[1:], timeout))
+        return session._run([sys.executable, "-c", "pass"], log, 30)
+
+    monkeypatch.setattr(session, "run", fake_run)
+    policies = tmp_path / "runs"
+    (policies / "seed0").mkdir(parents=True)
+    (policies / "seed0" / "config.json").write_text("{}")
+    out = tmp_path / "out"
+    assert session.main([str(out), "--smoke", "--steps", "findbox_identifier_data", "--policies", str(policies),
+                         "--work", str(tmp_path / "work")]) == 0
+    splits = [c for c, _ in commands if c[1] == "benchmarks.findbox_table1_split"]
+    assert len(splits) == len(commands) == len(session.SMOKE.identifier_episodes) == 2
+    assert [c[c.index("--episodes") + 1] for c in splits] == list(session.SMOKE.identifier_episodes)
+    assert all(c[c.index("--runs") + 1] == str(policies / "seed0") for c in splits)
+    assert all(c[c.index("--collectors") + 1:c.index("--episodes")] == ["domain_curiosity"] for c in splits)
+    outs = [Path(c[c.index("--out") + 1]).name for c in splits]
+    assert outs == [f"split_{n}_episodes.json" for n in session.SMOKE.identifier_episodes]
+    assert all(t > 0 for _, t in commands)
+
+    commands.clear()
+    assert session.main([str(tmp_path / "out2"), "--smoke", "--steps", "findbox_identifier_data",
+                         "--work", str(tmp_path / "work2")]) == 0
+    assert commands == []
+    with tarfile.open(tmp_path / "out2" / "findbox_identifier_data.tar.gz") as tar:
+        log = tar.extractfile("findbox_identifier_data/log.txt").read().decode()
+    assert "no findbox policies" in log
