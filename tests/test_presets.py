@@ -1,6 +1,8 @@
 """Every environment has cpu, gpu and paper presets that build; the paper preset holds the
 paper's stated settings; unknown names are one clear error."""
+import json
 import re
+from pathlib import Path
 
 import pytest
 
@@ -105,3 +107,24 @@ def test_presets_that_have_not_run_on_a_backend_say_so():
     assert "has not been run" in presets.get("spots", "paper").start_note("cpu")
     assert "as measured on a GPU" in presets.get("spots", "cpu").start_note("gpu")
     assert "as measured on a CPU" in presets.get("findbox", "cpu").start_note("cpu")
+
+
+VARIANT_FILES = sorted((Path(__file__).resolve().parents[1] / "benchmarks" / "variants").glob("*.json"))
+
+
+@pytest.mark.parametrize("path", VARIANT_FILES, ids=lambda p: p.name)
+def test_every_variants_file_builds_on_its_environments_cpu_preset(path):
+    """benchmarks/variants/<env>_*.json (smoke.json: spots) as benchmarks.seed_sweep reads them."""
+    env_name = path.name.split("_")[0] if path.name != "smoke.json" else "spots"
+    variants = json.loads(path.read_text())
+    assert variants and all(isinstance(name, str) and isinstance(o, dict) for name, o in variants)
+    for _, overrides in variants:
+        config, iterations = presets.with_overrides(presets.get(env_name, "cpu"), overrides)
+        assert isinstance(config, TrainConfig) and iterations > 0
+
+
+def test_the_longer_findbox_grid_is_the_gpu_preset_trained_longer():
+    (name, overrides), = json.loads((VARIANT_FILES[0].parent / "findbox_gpu_longer.json").read_text())
+    gpu = presets.get("findbox", "gpu")
+    config, iterations = presets.with_overrides(presets.get("findbox", "cpu"), overrides)
+    assert config == gpu.train and iterations == int(name.split(" iterations")[0].split()[-1]) > gpu.iterations
