@@ -42,7 +42,7 @@ def _require_arm(env: Any, what: str) -> None:
 
 
 def _host_kinematics(env: Any):
-    import mujoco
+    import mujoco  # mujoco reads MUJOCO_GL at import: not at a tool's start
 
     model = env.mj_model
     return mujoco, model, mujoco.MjData(model), model.site("ee").id

@@ -28,6 +28,7 @@ import numpy as np
 
 from domcur_jax.evaluation import bayes_spots
 from domcur_jax.evaluation.context_prediction import ReferenceTargets
+from domcur_jax.evaluation.dataset import IndependentTransitions
 
 
 @functools.partial(jax.jit, static_argnums=(0, 4))
@@ -88,7 +89,6 @@ def context_observations(data, lengths: Sequence[int]) -> tuple[np.ndarray, list
     """A collector's episodes as (observations (N, O, 3), the last observation index seen after
     each of ``lengths`` transitions). Chained: n transitions end at obs[n]. Independent: they are
     the first 2n observations s_0, s'_0, ..., s'_{n-1} (index 2n - 1; -1 for none)."""
-    from domcur_jax.evaluation.dataset import IndependentTransitions
 
     if isinstance(data, IndependentTransitions):
         return data.observations(), [2 * int(n) - 1 for n in lengths]

@@ -46,6 +46,7 @@ an identifier can do far better on its data than this fit.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 from typing import Any, NamedTuple
@@ -112,11 +113,9 @@ class _HostModel:
 
 @functools.lru_cache(maxsize=4)
 def _host_model(env: Any) -> _HostModel:
-    import copy
+    import mujoco  # mujoco reads MUJOCO_GL at import: not at a tool's start
 
-    import mujoco
-
-    from envs.panda_findbox import ROBOT_GEOMS
+    from envs.panda_findbox import ROBOT_GEOMS  # imports mujoco too
 
     model = copy.deepcopy(env.mj_model)  # the env's own model is shared: never edit it
     box = model.geom("box").id
@@ -130,7 +129,7 @@ def box_contact_points(env: Any, qpos, xi, at, max_points: int = MAX_POINTS) -> 
     """(points (N, S, P, 3), valid (N, S, P)): the robot-box contact points of configurations
     ``qpos (N, S, 7)`` where ``at (N, S)``, with episode n's box at ``xi[n]``: every penetrating
     contact (deepest first, at most ``max_points``), else the nearest one within CONTACT_SEARCH."""
-    import mujoco
+    import mujoco  # mujoco reads MUJOCO_GL at import: not at a tool's start
 
     host = _host_model(env)
     qpos, xi, at = np.asarray(qpos, np.float64), np.asarray(xi, np.float64), np.asarray(at, bool)
@@ -156,7 +155,7 @@ def box_contact_points(env: Any, qpos, xi, at, max_points: int = MAX_POINTS) -> 
 def robot_spheres(env: Any, qpos, spacing: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
     """(centres (N, S, K, 3), radii (K,)): the env's colliding capsules at ``qpos (N, S, 7)`` as
     spheres of the capsule's radius at most ``spacing`` apart along each axis (ends included)."""
-    import mujoco
+    import mujoco  # mujoco reads MUJOCO_GL at import: not at a tool's start
 
     m = env.mj_model
     d = mujoco.MjData(m)

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import functools
 import math
+import types
 from typing import Any, Callable
 
 import jax
@@ -50,6 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from domcur_jax import batching
+from domcur_jax.collect import make_collect
 from domcur_jax.evaluation.dataset import IndependentTransitions, TransitionDataset, transition_arrays
 
 SPOTS_SIGMAS: tuple[float, ...] = (1.0, 5.0, 10.0, 20.0)
@@ -71,8 +73,6 @@ def truncate(data, num_steps: int):
 def rollout_view(data: TransitionDataset, info: dict | None = None) -> Any:
     """A time-major, Rollout-like view (``.obs`` (T+1, B, o), ``.xi``, ``.info`` (T, B)) for
     the figures in ``experiments.plots`` that take a Rollout."""
-    import types
-
     obs = np.swapaxes(np.asarray(data.obs), 0, 1)
     info_tm = {k: np.swapaxes(np.asarray(v), 0, 1) for k, v in (info or {}).items()}
     return types.SimpleNamespace(obs=obs, xi=np.asarray(data.xi), info=info_tm)
@@ -171,7 +171,6 @@ def collect_policy(env: Any, config: Any, ts: Any, num_episodes: int, key: jax.A
                    batch_size: int | None = None, return_info: bool = False):
     """Episodes of the trained policy in ``ts`` (``config``: its TrainConfig), run as in training
     (stochastic actions; ``method="random"`` gives that config's Gaussian collector)."""
-    from domcur_jax.collect import make_collect
 
     batch_size = default_batch_size(env, num_episodes, batch_size, batching.resolve(config.env_batching, env))
     collect = jax.jit(make_collect(env, config, batch_size))

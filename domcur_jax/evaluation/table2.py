@@ -34,6 +34,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from domcur_jax import batching
+from domcur_jax.collect import make_collect
+from domcur_jax.evaluation import arm_collectors as arm
+from domcur_jax.evaluation import collectors
 from domcur_jax.evaluation import context_prediction as cp
 from domcur_jax.evaluation.dataset import TransitionDataset
 
@@ -134,8 +138,6 @@ def evaluate_collector(train, held, reference: Reference, config: cp.ContextPred
 def _in_domains(env: Any, make_run: Callable[[int], Callable], env_batching: str, batch_size: int | None) -> InDomains:
     """Episodes of ``make_run(batch) -> run(key, xi, controls)`` at given xi, in chunks; one
     compiled ``run`` per chunk size."""
-    from domcur_jax import batching
-    from domcur_jax.evaluation import collectors
 
     runs: dict[int, Callable] = {}
 
@@ -152,7 +154,6 @@ def _in_domains(env: Any, make_run: Callable[[int], Callable], env_batching: str
 def policy_in_domains(env: Any, config: Any, ts: Any, batch_size: int | None = None) -> InDomains:
     """Episodes of the trained policy in ``ts`` (``config``: its TrainConfig), run as trained
     (``collectors.collect_policy``), at given xi."""
-    from domcur_jax.collect import make_collect
 
     def make_run(size):
         collect = jax.jit(make_collect(env, config, size))
@@ -168,7 +169,6 @@ def policy_in_domains(env: Any, config: Any, ts: Any, batch_size: int | None = N
 
 def random_in_domains(env: Any, sigma: float, batch_size: int | None = None, env_batching: str = "auto") -> InDomains:
     """Episodes of Gaussian actions N(0, sigma^2 I) (``collectors.collect_random``) at given xi."""
-    from domcur_jax.evaluation import collectors
 
     if not sigma > 0:
         raise ValueError(f"sigma must be > 0, got {sigma}")
@@ -183,7 +183,6 @@ def random_in_domains(env: Any, sigma: float, batch_size: int | None = None, env
 
 def box_reach_in_domains(env: Any, batch_size: int | None = None) -> InDomains:
     """findbox's reference episodes (``arm_collectors.collect_box_reach``) at given xi."""
-    from domcur_jax.evaluation import arm_collectors as arm
 
     def in_domains(xi, key):
         xi = jnp.asarray(xi, jnp.float32)
