@@ -3,7 +3,8 @@ identifier gets out of them.
 
     python -m benchmarks.findbox_table1_split [--runs DC_RUN ...] [--collectors NAME ...]
         [--episodes N] [--episode-length T] [--seed S] [--preset cpu|gpu] [--resolution M]
-        [--identifier-steps K] [--out benchmarks/results/findbox_table1_split.json]
+        [--identifier-steps K] [--identifier-inputs NAME ...]
+        [--out benchmarks/results/findbox_table1_split.json]
 
 Per collector (``experiments.collectors``; a learned one needs its ``experiments.run``
 directory in ``--runs``), N episodes with the evaluation's keys of seed S
@@ -28,7 +29,13 @@ experiments.evaluate's results.json holds no per-episode identifier errors (its
 be split after the fact. ``--identifier-steps K`` (K > 0) trains the evaluation's xi identifier
 here (``experiments.evaluate.seed``: its 80/20 split of these episodes, its configs with K
 updates) and splits its held-out errors after ``after`` samples by the same bins, beside the
-fits on the same episodes. Writes a JSON and prints Markdown tables.
+fits on the same episodes. ``--identifier-inputs`` trains it once per input set, on the same
+split: ``transitions`` (the evaluation's own, each step's (s, a, s' - s)); ``residual``
+(each state also carries what the arm's nominal model did not explain, s_t -
+nominal(s_{t-1}, a_{t-1}), zero at t = 0: contact shows there); ``hand`` (the tool centre
+point's position, forward kinematics of the joints); ``residual_hand`` (both). The first
+one named fills ``identifier``; all are in ``identifier_by_inputs``. Writes a JSON and prints
+Markdown tables.
 """
 from __future__ import annotations
 
@@ -47,6 +54,7 @@ FITS = ("contact_points", "contact_flags")
 CONTACT_STEP_BINS = ((0, 0), (1, 5), (6, 20), (21, 50), (51, None))  # inclusive ranges of contact steps
 SPACING = 0.01  # m between the spheres standing in for the arm's capsules
 CHUNK = 32  # episodes whose evidence is built and fitted together
+IDENTIFIER_INPUTS = ("transitions", "residual", "hand", "residual_hand")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,6 +69,7 @@ class SplitPlan:
     identifier_steps: int
     preset: str
     out: Path
+    identifier_inputs: tuple[str, ...] = ("transitions",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -167,6 +176,23 @@ def collector_record(rec: EpisodeRecords) -> dict:
     }
 
 
+def with_identifier_inputs(env: Any, data, inputs: str):
+    """``data`` whose states carry the extra per-step inputs ``inputs`` names (module docstring)."""
+    import jax
+    import jax.numpy as jnp
+
+    from envs.panda_findbox import NUM_JOINTS
+
+    obs, actions = jnp.asarray(data.obs, jnp.float32), jnp.asarray(data.actions, jnp.float32)
+    extra = []
+    if inputs in ("residual", "residual_hand"):
+        nominal = jax.jit(jax.vmap(jax.vmap(env.nominal_next_obs)))(obs[:, :-1], actions)
+        extra.append(jnp.concatenate([jnp.zeros_like(obs[:, :1]), obs[:, 1:] - nominal], axis=1))
+    if inputs in ("hand", "residual_hand"):
+        extra.append(jax.jit(jax.vmap(jax.vmap(env.ee_position_at)))(obs[..., :NUM_JOINTS]))
+    return data.replace(obs=jnp.concatenate([obs, *extra], axis=-1)) if extra else data
+
+
 def identifier_record(plan: SplitPlan, index: int, data, rec: EpisodeRecords) -> dict:
     """The evaluation's xi identifier on this collector's data: its held-out errors after
     ``plan.after`` samples beside the fits', split as the fits are."""
@@ -231,7 +257,7 @@ def plan_from_args(args) -> SplitPlan:
                      sources=registry.Sources(policies=policies, random_action_std=preset.train.random_action_std),
                      episodes=args.episodes, seed=args.seed, after=min(XI_ERROR_AFTER[ENV], length),
                      resolution=args.resolution, identifier_steps=args.identifier_steps, preset=preset.name,
-                     out=Path(args.out))
+                     out=Path(args.out), identifier_inputs=tuple(dict.fromkeys(args.identifier_inputs)))
 
 
 def markdown(result: dict) -> str:
@@ -279,15 +305,21 @@ def execute(plan: SplitPlan) -> dict:
         seconds["fit"] += time.time() - t
         if plan.identifier_steps:
             t = time.time()
-            records[name]["identifier"] = identifier_record(plan, index, data, rec)
+            by_inputs = {inputs: identifier_record(plan, index, with_identifier_inputs(plan.env, data, inputs), rec)
+                         for inputs in plan.identifier_inputs}
+            records[name]["identifier"] = by_inputs[plan.identifier_inputs[0]]
+            records[name]["identifier_by_inputs"] = by_inputs
             seconds["identifier"] += time.time() - t
+            for inputs, r in by_inputs.items():
+                print(f"{name}: identifier on {inputs} {r['error']['identifier']:.4f} m "
+                      f"(kept {r['updates_kept']} of {r['updates_run']} updates)", flush=True)
         e = records[name]["error"]
         print(f"{name}: contact points fit {e['contact_points']:.4f} m, contact flags fit {e['contact_flags']:.4f} m, "
               f"mean guess {e['mean_guess']:.4f} m", flush=True)
     result = {
         **meta, "env": ENV, "preset": plan.preset, "episodes": plan.episodes, "episode_length": plan.env.episode_length,
         "seed": plan.seed, "after": plan.after, "resolution_m": plan.resolution, "sphere_spacing_m": SPACING,
-        "identifier_steps": plan.identifier_steps,
+        "identifier_steps": plan.identifier_steps, "identifier_inputs": list(plan.identifier_inputs),
         "policies": {m: str(r.path) for m, r in plan.sources.policies.items()},
         "labels": {n: registry.label(ENV, n) for n in plan.collectors},
         "notes": ["experiments.evaluate's results.json has no per-episode identifier errors (per_collector."
@@ -317,6 +349,8 @@ def build_parser() -> ArgumentParser:
     p.add_argument("--resolution", type=float, default=0.005, help="grid spacing of the fits, m (default 0.005)")
     p.add_argument("--identifier-steps", type=non_negative_int, default=0,
                    help="train the evaluation's xi identifier for at most K updates and split its errors too (0: no)")
+    p.add_argument("--identifier-inputs", nargs="+", choices=IDENTIFIER_INPUTS, default=["transitions"],
+                   help="the identifier's input sets, one training each on the same split (default: transitions)")
     p.add_argument("--out", default=str(common.RESULTS / "findbox_table1_split.json"))
     return p
 

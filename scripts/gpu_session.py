@@ -15,7 +15,8 @@ it ends (small JSON, figures and lean policy exports; never full checkpoints):
   findbox_identifier_data
                  benchmarks.findbox_table1_split of domain curiosity's data on the same policy
                  with 4000 and 8000 episodes: whether the Table I identifier, which reads half of
-                 what the contact points hold at 2000 episodes, reads more with more episodes
+                 what the contact points hold at 2000 episodes, reads more with more episodes,
+                 and with the nominal-model residual among its inputs
   peers          benchmarks.peers: findbox at 2048 envs, spots at 4096 and 16384; Brax's PPO
                  with episode-length unrolls and with 10-step unrolls at the same gradient work
   profile        benchmarks.profile_step: a jax.profiler trace of the train_step (PPO phase,
@@ -115,7 +116,9 @@ GPU = Sizes(
     seeds=("0", "1", "2", "3"),
     findbox_train=("--preset", "gpu"),
     findbox_eval=("--preset", "gpu", "--seeds", "2", "--episodes", "2000", "--evaluator-steps", "1500"),
-    identifier_data=("--preset", "gpu", "--identifier-steps", "1500"),
+    # A 1 cm grid: the fits' per-episode error hardly moves with it, and it is 4x faster than 5 mm.
+    identifier_data=("--preset", "gpu", "--identifier-steps", "1500", "--resolution", "0.01",
+                     "--identifier-inputs", "transitions", "residual"),
     identifier_episodes=("4000", "8000"),
     peers_findbox=("--num-envs", "2048"),
     peers_spots=("--num-envs", "4096", "16384"),

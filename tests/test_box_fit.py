@@ -223,3 +223,28 @@ def test_the_split_benchmark_refuses_bad_input_in_one_line(argv, message, tmp_pa
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
     assert not (tmp_path / "out.json").exists()
+
+
+@pytest.mark.mjx  # forward kinematics through MJX
+def test_the_split_benchmarks_identifier_inputs_add_the_residual_and_the_hand_position():
+    """Against per-step references: the residual s_t - nominal(s_{t-1}, a_{t-1}) (zero at t = 0)
+    and the tool centre point by MuJoCo's own CPU kinematics."""
+    from benchmarks import findbox_table1_split as split
+    from domcur_jax.evaluation import arm_collectors as arm
+    from domcur_jax.evaluation.dataset import TransitionDataset
+
+    env = _env()
+    rng = np.random.default_rng(0)
+    q = np.asarray(env.q_init) + 0.2 * rng.standard_normal((2, 4, 7))
+    obs = np.concatenate([q, rng.standard_normal((2, 4, 7))], -1).astype(np.float32)
+    actions = rng.uniform(-1, 1, (2, 3, 7)).astype(np.float32)
+    data = TransitionDataset(obs=obs, actions=actions, xi=np.zeros((2, 2), np.float32))
+    assert split.with_identifier_inputs(env, data, "transitions") is data
+    residual = np.zeros_like(obs)
+    for i, t in np.ndindex(2, 3):
+        residual[i, t + 1] = obs[i, t + 1] - np.asarray(env.nominal_next_obs(obs[i, t], actions[i, t]))
+    hand = arm.ee_positions_host(env, q)
+    expected = {"residual": [residual], "hand": [hand], "residual_hand": [residual, hand]}
+    for inputs, extra in expected.items():
+        got = np.asarray(split.with_identifier_inputs(env, data, inputs).obs)
+        np.testing.assert_allclose(got, np.concatenate([obs, *extra], -1), rtol=1e-5, atol=1e-5, err_msg=inputs)
