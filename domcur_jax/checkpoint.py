@@ -183,16 +183,12 @@ def _quiet_failed_reads() -> Iterator[None]:
     logger.setLevel(logging.CRITICAL)
     try:
         yield
+    except BaseException:
+        gc.collect()  # collect the dropped coroutines while the hook is in place
+        raise
     finally:
         logger.setLevel(level)
         sys.unraisablehook = previous
-
-
-def _collect_failed_reads() -> None:
-    """Collect a failed read's dropped coroutines, quietly: once its exception, whose
-    traceback holds them, has been let go (collecting earlier leaves them to print later)."""
-    with _quiet_failed_reads():
-        gc.collect()
 
 
 def _first_line(error: BaseException) -> str:
@@ -226,7 +222,6 @@ def restore_intact(directory: str | Path, like: Any) -> Restored:
             return Restored(_restore_step(path, step, abstract), step, skipped)
         except Exception as error:  # orbax raises several types for unreadable or mismatched data
             skipped.append((step, _first_line(error)))
-        _collect_failed_reads()
     newest, why = skipped[0]
     raise CheckpointError(
         f"no checkpoint in {path} restores (unreadable, or of another configuration); "

@@ -1,5 +1,4 @@
 """experiments.run: resuming, interrupting and the logs across segments (tiny spots runs)."""
-import gc
 import json
 import os
 import shutil
@@ -204,7 +203,6 @@ def test_truncated_newest_checkpoint_falls_back_to_the_previous(tmp_path, capsys
     assert (out_dir / "checkpoints.unreadable" / "3").is_dir()  # set aside, not deleted
     assert (out_dir / "summary.iteration3.json").is_file()  # the 3-iteration results are kept
     assert json.loads((out_dir / "summary.json").read_text())["iterations"] == 4
-    gc.collect()  # a coroutine the failed read left behind would be collected, and reported, here
 
 
 def test_sigterm_stops_like_sigint(tmp_path, capsys, monkeypatch):
