@@ -9,9 +9,12 @@ it ends (small JSON, figures and lean policy exports; never full checkpoints):
   findbox_train  the findbox gpu preset for seeds 0-3 as one vmapped train_step with
                  --deterministic (lean run directories), then findbox_seeds_gpu.json's rows ("run": 1)
   findbox_repeat the same command again into a new folder: rows with "run": 2, to compare
-  findbox_eval   Tables I and II of findbox over 2 evaluation seeds on seed 0's domain-curiosity
-                 policy, from this session's findbox_train or from ``--policies`` (an unpacked
-                 findbox_train)
+  findbox_eval   Tables I and II of findbox, evaluation seed 0, 4000 episodes per collector, on
+                 seed 0's domain-curiosity policy, from this session's findbox_train or from
+                 ``--policies`` (an unpacked findbox_train)
+  findbox_eval_second
+                 the same evaluation's seed 1 (``--first-seed 1``): one seed is what fits one
+                 command; ``benchmarks.spots_tables A/results.json B/results.json`` joins them
   findbox_identifier_data
                  benchmarks.findbox_table1_split of domain curiosity's data on the same policy
                  with 4000 and 8000 episodes: whether the Table I identifier, which reads half of
@@ -109,13 +112,14 @@ class Context:
 
 
 GPU = Sizes(
-    expected_s={"findbox_train": 420, "findbox_repeat": 420, "findbox_eval": 480, "findbox_identifier_data": 540, "peers": 420, "profile": 420,
+    expected_s={"findbox_train": 420, "findbox_repeat": 420, "findbox_eval": 480, "findbox_eval_second": 480, "findbox_identifier_data": 540, "peers": 420, "profile": 420,
                 "findbox_grid": 330, "spots_grid": 540, **dict.fromkeys(FETCHSLIDE_TRAIN_STEPS, 480), "fetchslide": 540, "spots": 480, "findbox_probe": 240,
                 "env_throughput": 280},  # on one H100 or H200
 
     seeds=("0", "1", "2", "3"),
     findbox_train=("--preset", "gpu"),
-    findbox_eval=("--preset", "gpu", "--seeds", "2", "--episodes", "2000", "--evaluator-steps", "1500"),
+    # 4000 episodes: the identifier still gained from 2000 to 4000 (docs/tuning.md#findbox); one seed per command
+    findbox_eval=("--preset", "gpu", "--seeds", "1", "--episodes", "4000", "--evaluator-steps", "2000"),
     # A 1 cm grid: the fits' per-episode error hardly moves with it, and it is 4x faster than 5 mm.
     identifier_data=("--preset", "gpu", "--identifier-steps", "1500", "--resolution", "0.01",
                      "--identifier-inputs", "transitions", "residual"),
@@ -216,13 +220,18 @@ def findbox_seed0(out: Path, ctx: Context) -> Path | None:
     return runs / "seed0"
 
 
-def findbox_eval(out: Path, left: float, ctx: Context) -> None:
-    """Tables I and II on seed 0's policy."""
-    seed0 = findbox_seed0(out, ctx)
-    if seed0 is not None:
-        run(python("-m", "experiments.evaluate", "--env", "findbox", *ctx.sizes.findbox_eval, "--runs", str(seed0),
-                   "--collectors", "random", "random_reach", "domain_curiosity", "box_reach",
-                   "--out", str(out / "evaluation")), out / "log.txt", left - 20)
+def findbox_eval(first_seed: int):
+    """A step: Tables I and II on seed 0's policy, evaluation seeds from ``first_seed``."""
+
+    def step(out: Path, left: float, ctx: Context) -> None:
+        seed0 = findbox_seed0(out, ctx)
+        if seed0 is not None:
+            run(python("-m", "experiments.evaluate", "--env", "findbox", *ctx.sizes.findbox_eval, "--runs", str(seed0),
+                       "--first-seed", str(first_seed),
+                       "--collectors", "random", "random_reach", "domain_curiosity", "box_reach",
+                       "--out", str(out / "evaluation")), out / "log.txt", left - 20)
+
+    return step
 
 
 def findbox_identifier_data(out: Path, left: float, ctx: Context) -> None:
@@ -385,7 +394,8 @@ def env_throughput(out: Path, left: float, ctx: Context) -> None:
                    "--json", str(out / f"{env_name}_env.json")), log, share or deadline - time.time() - 10)
 
 
-STEPS = {"findbox_train": findbox_train, "findbox_repeat": findbox_repeat, "findbox_eval": findbox_eval,
+STEPS = {"findbox_train": findbox_train, "findbox_repeat": findbox_repeat, "findbox_eval": findbox_eval(0),
+         "findbox_eval_second": findbox_eval(1),
          "findbox_identifier_data": findbox_identifier_data,
          "peers": peers, "profile": profile, "findbox_grid": grid("findbox"), "spots_grid": grid("spots"),
          **{f"fetchslide_train_{m}": fetchslide_train(m) for m in FETCHSLIDE_METHODS}, "fetchslide": fetchslide,
@@ -398,7 +408,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=570.0, help="time budget of the whole session (default 570)")
     p.add_argument("--steps", nargs="+", choices=list(STEPS), default=list(STEPS), help="steps to run, in order")
     p.add_argument("--policies", type=Path,
-                   help="findbox_eval, findbox_identifier_data: a findbox_train 'runs' folder from an earlier session")
+                   help="findbox_eval(_second), findbox_identifier_data: a findbox_train 'runs' folder from an earlier session")
     p.add_argument("--variants", type=Path, help="findbox_grid / spots_grid: this variants file instead of the env's")
     p.add_argument("--parallel-variants", action="store_true",
                    help="findbox_grid / spots_grid: one process per variant, all at once")

@@ -288,6 +288,37 @@ def test_runs_are_reused_instead_of_trained(evaluated, tmp_path, capsys):
     assert code == 2 and f"--runs {evaluated / 'runs'}/*" in err
 
 
+def test_a_later_seed_run_alone_repeats_that_seed_and_merges_into_one_table(evaluated, tmp_path):
+    """--first-seed 1 --seeds 1 gives seed 1 of the 2-seed evaluation exactly (the CPU repeats
+    runs), and spots_tables joins it with seed 0 into the 2-seed table."""
+    from benchmarks import spots_tables
+
+    runs = [str(evaluated / "runs" / f"spots-{m}") for m in ("curiosity", "domain_curiosity")]
+    out = tmp_path / "seed1"
+    assert evaluate.main(TINY + ["--runs", *runs, "--out", str(out), "--first-seed", "1", "--seeds", "1"]) == 0
+    both = json.loads((evaluated / "results.json").read_text())
+    later = json.loads((out / "results.json").read_text())
+    assert later["settings"]["first_seed"] == 1
+    for name in collectors.names("spots"):
+        for metric in ("xi_error_after", "next_state_error_after", "identifier_best_step"):
+            assert later["per_collector"][name][metric] == both["per_collector"][name][metric][1:], (name, metric)
+    # seed 0 alone, cut from the 2-seed results, merged with the separate seed-1 run
+    first = {**both, "settings": {**both["settings"], "seeds": 1},
+             **{t: {n: {**row, **{k: row[k][:1] for k in spots_tables.PER_SEED if k in row}}
+                    for n, row in both[t].items()} for t in spots_tables.TABLES}}
+    merged = spots_tables.merge_results([later, first])
+    for table in spots_tables.TABLES:
+        for name, row in both[table].items():
+            assert merged[table][name]["values"] == row["values"]
+            assert merged[table][name]["mean"] == pytest.approx(row["mean"])
+            assert merged[table][name]["std"] == pytest.approx(row["std"])
+    assert merged["seed_numbers"] == [0, 1] and merged["settings"]["seeds"] == 2
+    with pytest.raises(ValueError, match="overlap"):
+        spots_tables.merge_results([later, later])
+    with pytest.raises(ValueError, match="episodes"):
+        spots_tables.merge_results([first, {**later, "settings": {**later["settings"], "episodes": 8}}])
+
+
 @pytest.mark.mjx
 def test_end_to_end_findbox_table2_predicts_box_reach_in_each_episodes_domain(tmp_path):
     """findbox's Table II on the shared protocol: the context of each collector's episode, the

@@ -305,3 +305,28 @@ def test_identifier_data_splits_seed0s_domain_curiosity_data_at_each_episode_cou
     with tarfile.open(tmp_path / "out2" / "findbox_identifier_data.tar.gz") as tar:
         log = tar.extractfile("findbox_identifier_data/log.txt").read().decode()
     assert "no findbox policies" in log
+
+
+def test_the_two_findbox_eval_steps_evaluate_seed_0s_policy_at_evaluation_seeds_0_and_1(session, tmp_path,
+                                                                                      monkeypatch):
+    """findbox_eval and findbox_eval_second run the same evaluation of the --policies run's seed 0,
+    one evaluation seed each (0, then 1), into their own folders (commands faked)."""
+    commands = []
+
+    def fake_run(command, log, timeout):
+        commands.append(command[1:])
+        return session._run([sys.executable, "-c", "pass"], log, 30)
+
+    monkeypatch.setattr(session, "run", fake_run)
+    policies = tmp_path / "runs"
+    (policies / "seed0").mkdir(parents=True)
+    (policies / "seed0" / "config.json").write_text("{}")
+    assert session.main([str(tmp_path / "out"), "--smoke", "--steps", "findbox_eval_second", "findbox_eval",
+                         "--policies", str(policies), "--work", str(tmp_path / "work")]) == 0
+    assert [c[1] for c in commands] == ["experiments.evaluate"] * 2
+    assert [c[c.index("--first-seed") + 1] for c in commands] == ["0", "1"]
+    assert all(c[c.index("--runs") + 1] == str(policies / "seed0") for c in commands)
+    drop = lambda c: [a for i, a in enumerate(c) if "--first-seed" not in (a, c[i - 1]) and "--out" not in (a, c[i - 1])]  # noqa: E731
+    assert drop(commands[0]) == drop(commands[1])
+    outs = [Path(c[c.index("--out") + 1]).parent.name for c in commands]
+    assert outs == ["findbox_eval", "findbox_eval_second"]

@@ -1,7 +1,7 @@
 """Reproduce the paper's evaluation (Tables I and II, the Bayes figure) for one env.
 
     python -m experiments.evaluate --env {spots,fetchslide,findbox,scene} [--scene FILE.toml]
-                                   [--runs DIR ...] [--seeds K]
+                                   [--runs DIR ...] [--seeds K] [--first-seed N]
                                    [--out DIR] [--preset auto|cpu|gpu|paper] [--episodes N]
                                    [--collectors NAME ...] [--evaluator-steps K]
                                    [--episode-length T] [--prediction-after N]
@@ -13,7 +13,8 @@
    latest checkpoint restored), or, for every method not given, are trained here with the
    preset under ``OUT/runs/<env>-<method>`` (training seed 0), once for all seeds
    (``policies``).
-2. **Per seed** (``--seeds``; default 2 on the cpu preset, 3 on gpu; ``seed``): every
+2. **Per seed** (``--seeds``; default 2 on the cpu preset, 3 on gpu; seeds 0 .. K-1, or from
+   ``--first-seed``, so that one evaluation's seeds can run as separate commands; ``seed``): every
    collector records ``--episodes`` fresh episodes (``experiments.collectors``); the data are
    split 80/20 into train / held-out episodes; then, for each collector, from scratch:
    - the xi identifier (3 FC -> LSTM(8) -> 3 FC) is trained on its train split and scored on
@@ -61,7 +62,7 @@ from __future__ import annotations
 
 import argparse
 
-from experiments.cli import DETERMINISTIC_HELP, ArgumentParser, positive_int, run_main
+from experiments.cli import DETERMINISTIC_HELP, ArgumentParser, non_negative_int, positive_int, run_main
 from experiments.configs.presets import PRESET_NAMES
 from experiments.evaluate.evaluation import execute
 from experiments.evaluate.plan import plan_from_args
@@ -79,6 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="experiments.run directories with trained policies (domain_curiosity, curiosity; fetchslide "
                         "also task); methods not given are trained here under OUT/runs")
     p.add_argument("--seeds", type=positive_int, help="evaluation seeds: new data and new evaluators each (default: 2 cpu, 3 gpu)")
+    p.add_argument("--first-seed", type=non_negative_int, default=0, metavar="N",
+                   help="run evaluation seeds N .. N + seeds - 1 (default 0), so that one evaluation's seeds can run "
+                        "as separate commands; benchmarks.spots_tables merges their results.json files")
     p.add_argument("--out", help="new (or empty) output directory (default evaluations/<env>-<preset>-<time>)")
     p.add_argument("--preset", default="auto",
                    help=f"one of {', '.join(PRESET_NAMES)}: sizes of the evaluation and settings of any policy trained "

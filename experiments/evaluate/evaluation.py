@@ -45,9 +45,9 @@ def execute(plan: EvalPlan) -> dict:
     reference = reference_in_domains(protocol.reference, env, sources, s.episodes)
     per: dict[str, dict[str, list]] = {n: {m: [] for m in METRICS} for n in plan.collectors}
     with tqdm(total=s.seeds * tasks_per_seed(protocol), desc="evaluate", dynamic_ncols=True) as bar:
-        for seed in range(s.seeds):
+        for seed in s.seed_numbers():
             result = evaluate_seed(seed, protocol, env, collect, labels, bar, reference,
-                                   figures=plan.out if seed == 0 else None)
+                                   figures=plan.out if seed == s.first_seed else None)
             for name, record in result.per_collector.items():
                 for metric, value in record.items():
                     per[name][metric].append(value)

@@ -53,6 +53,7 @@ def _settings(args: argparse.Namespace, env_name: str, preset: Preset) -> EvalSe
         identifier_steps=args.evaluator_steps or base.identifier_steps,
         next_state_steps=args.evaluator_steps or base.next_state_steps,
         prediction_after=args.prediction_after or base.prediction_after,
+        first_seed=args.first_seed,
     )
     if settings.episodes < 4:
         raise UsageError(f"--episodes must be >= 4 (an 80/20 split per collector), got {settings.episodes}")

@@ -48,6 +48,11 @@ class EvalSettings:
     next_state_lstm_size: int | None = None  # the next-state model's sizes (None: its config's default)
     next_state_post_hidden: tuple[int, ...] | None = None
     prediction_after: int = PREDICTION_AFTER  # Table II: collector transitions observed before the error
+    first_seed: int = 0  # the evaluation seeds are first_seed .. first_seed + seeds - 1
+
+    def seed_numbers(self) -> range:
+        """The evaluation seeds this evaluation runs (their data and evaluators' keys)."""
+        return range(self.first_seed, self.first_seed + self.seeds)
 
     def next_state_sizes(self) -> dict:
         """The next-state model's size fields that this evaluation sets."""
