@@ -1,5 +1,6 @@
 """Every environment has cpu, gpu and paper presets that build; the paper preset holds the
 paper's stated settings; unknown names are one clear error."""
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -123,8 +124,33 @@ def test_every_variants_file_builds_on_its_environments_cpu_preset(path):
         assert isinstance(config, TrainConfig) and iterations > 0
 
 
-def test_the_longer_findbox_grid_is_the_gpu_preset_trained_longer():
+def test_the_longer_findbox_grid_is_the_gpu_preset_it_became():
+    """findbox_gpu_longer.json trained the 180-iteration gpu preset for 270; the preset took its length."""
     (name, overrides), = json.loads((VARIANT_FILES[0].parent / "findbox_gpu_longer.json").read_text())
     gpu = presets.get("findbox", "gpu")
     config, iterations = presets.with_overrides(presets.get("findbox", "cpu"), overrides)
-    assert config == gpu.train and iterations == int(name.split(" iterations")[0].split()[-1]) > gpu.iterations
+    assert config == gpu.train and iterations == int(name.split(" iterations")[0].split()[-1]) == gpu.iterations
+
+
+def _leaves(config, prefix=""):
+    """A nested config dataclass as {dotted field name: value}."""
+    out = {}
+    for field in dataclasses.fields(config):
+        value = getattr(config, field.name)
+        if dataclasses.is_dataclass(value):
+            out.update(_leaves(value, f"{prefix}{field.name}."))
+        else:
+            out[f"{prefix}{field.name}"] = value
+    return out
+
+
+def test_the_findbox_seed_spread_grid_changes_one_setting_of_the_gpu_preset_each():
+    gpu = presets.get("findbox", "gpu")
+    changed = []
+    for name, overrides in json.loads((VARIANT_FILES[0].parent / "findbox_seed_spread.json").read_text()):
+        config, iterations = presets.with_overrides(presets.get("findbox", "cpu"), overrides)
+        mine, base = _leaves(config), _leaves(gpu.train)
+        (field,) = [k for k in base if mine[k] != base[k]]
+        assert iterations == gpu.iterations and f"(was {base[field]:g})" in name, name
+        changed.append(field)
+    assert len(set(changed)) == len(changed)

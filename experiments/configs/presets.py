@@ -149,20 +149,22 @@ def _findbox(name: str) -> Preset:
             },
         )
     # The cpu preset x4 by the size rule (benchmarks/variants/findbox_gpu_rule.json): 4x the
-    # episodes, buffer and PPO minibatches (8 episodes each).
+    # episodes, buffer and PPO minibatches (8 episodes each); 270 iterations, where 180 left
+    # seed 0 touching one side face of the box where it now touches two (docs/tuning.md#findbox).
     cpu = _findbox("cpu").train
     return Preset(
         "gpu",
         dataclasses.replace(cpu, num_envs=4 * cpu.num_envs, buffer_episodes=4 * cpu.buffer_episodes,
                             ppo=dataclasses.replace(cpu.ppo, minibatches=4 * cpu.ppo.minibatches),
                             model=dataclasses.replace(model, max_steps_per_pass=None)),
-        iterations=180,
-        description="GPU run: the cpu preset x4 (128 parallel episodes x 180 iterations)",
+        iterations=270,
+        description="GPU run: the cpu preset x4 (128 parallel episodes x 270 iterations)",
         env_overrides=FINDBOX_START,
         measured={
-            "gpu": "the box touched in 100 / 99 / 63 / 73 % of evaluation episodes, seeds 0-3 in one "
-                   "vmapped run with --deterministic, twice (NVIDIA H100, 2026-12-22; random actions about "
-                   "10 %); seed 0's Table I over 2 evaluation seeds: 0.055 m against random reach's 0.095 m",
+            "gpu": "the box touched in 100 / 100 / 60 / 86 % of evaluation episodes, seeds 0-3 in one "
+                   "vmapped run with --deterministic (NVIDIA H200, 2026-12-22; random actions about 10 %); "
+                   "seed 0's Table I identifier on 4000 of its episodes: 0.035 m against random reach's 0.083 m "
+                   "(2 CPU cores); Tables I and II by experiments.evaluate not yet run on this policy",
         },
     )
 
