@@ -163,7 +163,7 @@ def _findbox(name: str) -> Preset:
         measured={
             "gpu": "the box touched in 100 / 100 / 60 / 86 % of evaluation episodes, seeds 0-3 in one "
                    "vmapped run with --deterministic (NVIDIA H200, 2026-12-22; random actions about 10 %); "
-                   "seed 0's Table I identifier on 4000 of its episodes: 0.035 m against random reach's 0.083 m "
+                   "seed 0's Table I identifier on 4000 of its episodes: 0.036 m against random reach's 0.083 m "
                    "(2 CPU cores); Tables I and II by experiments.evaluate not yet run on this policy",
         },
     )
