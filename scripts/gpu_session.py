@@ -31,7 +31,8 @@ it ends (small JSON, figures and lean policy exports; never full checkpoints):
   findbox_grid   benchmarks.seed_sweep of findbox over benchmarks/variants/findbox_gpu_rule.json,
                  4 seeds of each variant in one vmapped train_step, --deterministic
   spots_grid     the same for spots over benchmarks/variants/spots_gpu_rule.json
-                 (``--variants FILE`` replaces both grids' files; ``--parallel-variants`` trains
+                 (``--variants FILE`` replaces both grids' files, ``--variant K`` keeps only its
+                 K-th entry, for a file whose variants take a command each; ``--parallel-variants`` trains
                  each variant in its own process at the same time, each process given an equal
                  share of the GPU's memory: at these sizes one process leaves the card mostly idle)
   fetchslide_train_domain_curiosity, fetchslide_train_curiosity, fetchslide_train_task
@@ -105,6 +106,7 @@ class Context:
     policies: Path | None = None  # findbox_eval's and findbox_identifier_data's: an earlier findbox_train 'runs' folder
     variants: Path | None = None  # the grids' variants file, instead of ``Sizes.grid_variants``
     parallel_variants: bool = False  # the grids: one seed_sweep process per variant, all at once
+    variant: int | None = None  # the grids: only this entry of the variants file
 
     @property
     def findbox_runs(self) -> Path:
@@ -288,6 +290,9 @@ def grid(env_name: str):
     def step(out: Path, left: float, ctx: Context) -> None:
         variants = ctx.variants or REPO / "benchmarks" / "variants" / ctx.sizes.grid_variants.format(env=env_name)
         sweep = python("-m", "benchmarks.seed_sweep", "--env", env_name, *ctx.sizes.grid, "--deterministic")
+        if ctx.variant is not None:
+            variants = out / f"variant{ctx.variant}.json"
+            variants.write_text(json.dumps([json.loads(ctx.variants.read_text())[ctx.variant]]))
         if not ctx.parallel_variants:
             run([*sweep, "--variants", str(variants), "--time-budget", f"{0.5 * left:.0f}",
                  "--json", str(out / f"{env_name}_grid.jsonl")], out / "log.txt", left - 20)
@@ -410,18 +415,26 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--policies", type=Path,
                    help="findbox_eval(_second), findbox_identifier_data: a findbox_train 'runs' folder from an earlier session")
     p.add_argument("--variants", type=Path, help="findbox_grid / spots_grid: this variants file instead of the env's")
+    p.add_argument("--variant", type=int, metavar="K",
+                   help="findbox_grid / spots_grid: only the K-th entry (from 0) of the --variants file")
     p.add_argument("--parallel-variants", action="store_true",
                    help="findbox_grid / spots_grid: one process per variant, all at once")
     p.add_argument("--smoke", action="store_true", help="the smallest sizes (a CPU check of the script)")
     p.add_argument("--work", type=Path, default=Path("runs/gpu-session"),
                    help="new folder for the run directories, which stay on the machine (default runs/gpu-session)")
     args = p.parse_args(argv)
+    if args.variant is not None:
+        if args.variants is None:
+            p.error("--variant needs --variants: the file whose entry it picks")
+        count = len(json.loads(args.variants.read_text()))
+        if not 0 <= args.variant < count:
+            p.error(f"--variant must be 0 .. {count - 1} for {args.variants} ({count} variants), got {args.variant}")
     if args.work.exists() and any(args.work.iterdir()):
         p.error(f"--work {args.work} exists and is not empty; choose a new folder")
     ctx = Context(sizes=SMOKE if args.smoke else GPU, work=args.work.resolve(),
                   policies=args.policies.resolve() if args.policies else None,
                   variants=args.variants.resolve() if args.variants else None,
-                  parallel_variants=args.parallel_variants)
+                  parallel_variants=args.parallel_variants, variant=args.variant)
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     started = time.time()

@@ -330,3 +330,30 @@ def test_the_two_findbox_eval_steps_evaluate_seed_0s_policy_at_evaluation_seeds_
     assert drop(commands[0]) == drop(commands[1])
     outs = [Path(c[c.index("--out") + 1]).parent.name for c in commands]
     assert outs == ["findbox_eval", "findbox_eval_second"]
+
+
+def test_a_grid_of_one_variant_sweeps_that_entry_alone(session, tmp_path, monkeypatch, capsys):
+    """--variant K: the grid's seed_sweep gets a file holding only the K-th entry of --variants
+    (commands faked); a K outside the file, or one without --variants, is refused before anything runs."""
+    variants = tmp_path / "v.json"
+    variants.write_text(json.dumps([["a", {}], ["b", {"r_cur_min": 0.0}], ["c", {"ppo": {"epochs": 2}}]]))
+    commands = []
+
+    def fake_run(command, log, timeout):
+        commands.append(command[1:])
+        return session._run([sys.executable, "-c", "pass"], log, 30)
+
+    monkeypatch.setattr(session, "run", fake_run)
+    out = tmp_path / "out"
+    assert session.main([str(out), "--smoke", "--steps", "findbox_grid", "--variants", str(variants),
+                         "--variant", "1", "--work", str(tmp_path / "work")]) == 0
+    (command,) = commands
+    with tarfile.open(out / "findbox_grid.tar.gz") as tar:
+        picked = json.load(tar.extractfile(f"findbox_grid/{Path(command[command.index('--variants') + 1]).name}"))
+    assert picked == [["b", {"r_cur_min": 0.0}]]
+    for bad in (["--variants", str(variants), "--variant", "3"], ["--variant", "0"]):
+        with pytest.raises(SystemExit) as exit_:
+            session.main([str(tmp_path / "out2"), "--smoke", "--steps", "findbox_grid", *bad,
+                          "--work", str(tmp_path / "work2")])
+        assert exit_.value.code == 2 and "--variant" in capsys.readouterr().err
+    assert len(commands) == 1 and not (tmp_path / "out2").exists()
