@@ -24,6 +24,27 @@ def session():
     del sys.modules["gpu_session"]
 
 
+@pytest.fixture
+def faked_commands(session, monkeypatch):
+    """session.run faked: each command is recorded (without the interpreter) and succeeds at once."""
+    commands = []
+
+    def fake_run(command, log, timeout):
+        commands.append(command[1:])
+        return session._run([sys.executable, "-c", "pass"], log, 30)
+
+    monkeypatch.setattr(session, "run", fake_run)
+    return commands
+
+
+def findbox_policies(tmp_path: Path) -> Path:
+    """A folder that passes for a findbox_train 'runs' folder (its seed0 has a config.json)."""
+    policies = tmp_path / "runs"
+    (policies / "seed0").mkdir(parents=True)
+    (policies / "seed0" / "config.json").write_text("{}")
+    return policies
+
+
 def test_steps_run_in_order_while_time_is_left_and_are_packed(session, tmp_path, monkeypatch):
     ran = []
 
@@ -183,16 +204,11 @@ def test_profile_step_refuses_bad_input_in_one_line(tmp_path, capsys, argv, mess
     assert exit_.value.code == 2 and message in err and "\n" not in err
 
 
-def test_findbox_repeat_and_the_grids_run_deterministic_commands_into_new_folders(session, tmp_path, monkeypatch):
+def test_findbox_repeat_and_the_grids_run_deterministic_commands_into_new_folders(session, tmp_path, monkeypatch,
+                                                                                  faked_commands):
     """findbox_train and findbox_repeat train the same command, --deterministic, into two run
     folders and number their rows 1 and 2; each grid sweeps its env's variants file (commands faked)."""
-    commands = []
-
-    def fake_run(command, log, timeout):
-        commands.append(command[1:])
-        return session._run([sys.executable, "-c", "pass"], log, 30)
-
-    monkeypatch.setattr(session, "run", fake_run)
+    commands = faked_commands
     monkeypatch.setattr(session, "copy_run_files", lambda runs, dest: None)
     out, work = tmp_path / "out", tmp_path / "work"
     steps = ["findbox_train", "findbox_repeat", "findbox_grid", "spots_grid"]
@@ -283,9 +299,7 @@ def test_identifier_data_splits_seed0s_domain_curiosity_data_at_each_episode_cou
         return session._run([sys.executable, "-c", "pass"], log, 30)
 
     monkeypatch.setattr(session, "run", fake_run)
-    policies = tmp_path / "runs"
-    (policies / "seed0").mkdir(parents=True)
-    (policies / "seed0" / "config.json").write_text("{}")
+    policies = findbox_policies(tmp_path)
     out = tmp_path / "out"
     assert session.main([str(out), "--smoke", "--steps", "findbox_identifier_data", "--policies", str(policies),
                          "--work", str(tmp_path / "work")]) == 0
@@ -308,19 +322,11 @@ def test_identifier_data_splits_seed0s_domain_curiosity_data_at_each_episode_cou
 
 
 def test_the_two_findbox_eval_steps_evaluate_seed_0s_policy_at_evaluation_seeds_0_and_1(session, tmp_path,
-                                                                                      monkeypatch):
+                                                                                      faked_commands):
     """findbox_eval and findbox_eval_second run the same evaluation of the --policies run's seed 0,
     one evaluation seed each (0, then 1), into their own folders (commands faked)."""
-    commands = []
-
-    def fake_run(command, log, timeout):
-        commands.append(command[1:])
-        return session._run([sys.executable, "-c", "pass"], log, 30)
-
-    monkeypatch.setattr(session, "run", fake_run)
-    policies = tmp_path / "runs"
-    (policies / "seed0").mkdir(parents=True)
-    (policies / "seed0" / "config.json").write_text("{}")
+    commands = faked_commands
+    policies = findbox_policies(tmp_path)
     assert session.main([str(tmp_path / "out"), "--smoke", "--steps", "findbox_eval_second", "findbox_eval",
                          "--policies", str(policies), "--work", str(tmp_path / "work")]) == 0
     assert [c[1] for c in commands] == ["experiments.evaluate"] * 2
@@ -332,18 +338,12 @@ def test_the_two_findbox_eval_steps_evaluate_seed_0s_policy_at_evaluation_seeds_
     assert outs == ["findbox_eval", "findbox_eval_second"]
 
 
-def test_a_grid_of_one_variant_sweeps_that_entry_alone(session, tmp_path, monkeypatch, capsys):
+def test_a_grid_of_one_variant_sweeps_that_entry_alone(session, tmp_path, faked_commands, capsys):
     """--variant K: the grid's seed_sweep gets a file holding only the K-th entry of --variants
     (commands faked); a K outside the file, or one without --variants, is refused before anything runs."""
     variants = tmp_path / "v.json"
     variants.write_text(json.dumps([["a", {}], ["b", {"r_cur_min": 0.0}], ["c", {"ppo": {"epochs": 2}}]]))
-    commands = []
-
-    def fake_run(command, log, timeout):
-        commands.append(command[1:])
-        return session._run([sys.executable, "-c", "pass"], log, 30)
-
-    monkeypatch.setattr(session, "run", fake_run)
+    commands = faked_commands
     out = tmp_path / "out"
     assert session.main([str(out), "--smoke", "--steps", "findbox_grid", "--variants", str(variants),
                          "--variant", "1", "--work", str(tmp_path / "work")]) == 0
