@@ -39,7 +39,10 @@ def merge_results(parts: list[dict]) -> dict:
     naming what differs when the parts are not one evaluation, or when their seeds overlap."""
     parts = sorted(parts, key=lambda r: _seed_numbers(r)[0])
     first = parts[0]
-    same = lambda r: {k: v for k, v in r["settings"].items() if k not in SEED_FIELDS}  # noqa: E731
+
+    def same(results: dict) -> dict:  # the settings every part must share
+        return {k: v for k, v in results["settings"].items() if k not in SEED_FIELDS}
+
     for part in parts[1:]:
         for key in ("env", "collectors", "xi_error_after_samples", "next_state_error_after_samples"):
             if part[key] != first[key]:
