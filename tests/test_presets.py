@@ -124,12 +124,20 @@ def test_every_variants_file_builds_on_its_environments_cpu_preset(path):
         assert isinstance(config, TrainConfig) and iterations > 0
 
 
+def _findbox_gpu_preset_with_ppo_learning_rate_3e_4():
+    """The findbox gpu preset as it was before findbox_seed_spread.json's grid chose a PPO
+    learning rate of 1e-4."""
+    gpu = presets.get("findbox", "gpu").train
+    return dataclasses.replace(gpu, ppo=dataclasses.replace(gpu.ppo, learning_rate=3e-4))
+
+
 def test_the_longer_findbox_grid_is_the_gpu_preset_it_became():
     """findbox_gpu_longer.json trained the 180-iteration gpu preset for 270; the preset took its length."""
     (name, overrides), = json.loads((VARIANT_FILES[0].parent / "findbox_gpu_longer.json").read_text())
     gpu = presets.get("findbox", "gpu")
     config, iterations = presets.with_overrides(presets.get("findbox", "cpu"), overrides)
-    assert config == gpu.train and iterations == int(name.split(" iterations")[0].split()[-1]) == gpu.iterations
+    assert config == _findbox_gpu_preset_with_ppo_learning_rate_3e_4()
+    assert iterations == int(name.split(" iterations")[0].split()[-1]) == gpu.iterations
 
 
 def _leaves(config, prefix=""):
@@ -144,13 +152,18 @@ def _leaves(config, prefix=""):
     return out
 
 
-def test_the_findbox_seed_spread_grid_changes_one_setting_of_the_gpu_preset_each():
+def test_the_findbox_seed_spread_grid_changes_one_setting_each_and_its_first_became_the_gpu_preset():
+    """findbox_seed_spread.json changed one setting each of the gpu preset as it was (PPO
+    learning rate 3e-4); its first entry, the learning rate 1e-4, is the preset now."""
     gpu = presets.get("findbox", "gpu")
-    changed = []
+    was = _findbox_gpu_preset_with_ppo_learning_rate_3e_4()
+    changed, configs = [], []
     for name, overrides in json.loads((VARIANT_FILES[0].parent / "findbox_seed_spread.json").read_text()):
         config, iterations = presets.with_overrides(presets.get("findbox", "cpu"), overrides)
-        mine, base = _leaves(config), _leaves(gpu.train)
+        mine, base = _leaves(config), _leaves(was)
         (field,) = [k for k in base if mine[k] != base[k]]
         assert iterations == gpu.iterations and f"(was {base[field]:g})" in name, name
         changed.append(field)
+        configs.append(config)
     assert len(set(changed)) == len(changed)
+    assert configs[0] == gpu.train
