@@ -103,6 +103,18 @@ class TrainConfig:
         return self.ppo.clip * jnp.clip(progress, 0.0, 1.0)
 
 
+def dotted_fields(config: Any, prefix: str = "") -> dict[str, Any]:
+    """A nested config dataclass as {dotted field name ("ppo.learning_rate"): value}."""
+    out = {}
+    for field in dataclasses.fields(config):
+        value = getattr(config, field.name)
+        if dataclasses.is_dataclass(value):
+            out.update(dotted_fields(value, f"{prefix}{field.name}."))
+        else:
+            out[f"{prefix}{field.name}"] = value
+    return out
+
+
 def make_model(env: Any, config: TrainConfig) -> bkf.BKF:
     """The run's BKF; its residual target (``model.target``) is taken from the env's controller."""
     return bkf.BKF.from_config(env.obs_size, env.action_size, config.model, nominal=env.nominal_next_obs)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from domcur_jax.config import TrainConfig
+from domcur_jax.config import TrainConfig, dotted_fields
 
 import envs
 from experiments.configs import presets
@@ -140,18 +140,6 @@ def test_the_longer_findbox_grid_is_the_gpu_preset_it_became():
     assert iterations == int(name.split(" iterations")[0].split()[-1]) == gpu.iterations
 
 
-def _leaves(config, prefix=""):
-    """A nested config dataclass as {dotted field name: value}."""
-    out = {}
-    for field in dataclasses.fields(config):
-        value = getattr(config, field.name)
-        if dataclasses.is_dataclass(value):
-            out.update(_leaves(value, f"{prefix}{field.name}."))
-        else:
-            out[f"{prefix}{field.name}"] = value
-    return out
-
-
 def test_the_findbox_seed_spread_grid_changes_one_setting_each_and_its_first_became_the_gpu_preset():
     """findbox_seed_spread.json changed one setting each of the gpu preset as it was (PPO
     learning rate 3e-4); its first entry, the learning rate 1e-4, is the preset now."""
@@ -160,7 +148,7 @@ def test_the_findbox_seed_spread_grid_changes_one_setting_each_and_its_first_bec
     changed, configs = [], []
     for name, overrides in json.loads((VARIANT_FILES[0].parent / "findbox_seed_spread.json").read_text()):
         config, iterations = presets.with_overrides(presets.get("findbox", "cpu"), overrides)
-        mine, base = _leaves(config), _leaves(was)
+        mine, base = dotted_fields(config), dotted_fields(was)
         (field,) = [k for k in base if mine[k] != base[k]]
         assert iterations == gpu.iterations and f"(was {base[field]:g})" in name, name
         changed.append(field)

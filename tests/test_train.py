@@ -313,3 +313,39 @@ def test_model_random_fraction_plays_random_pairs_for_the_model_only():
         dataclasses.replace(CONFIG, model_random_fraction=0.99)
     with pytest.raises(ValueError, match=r"model_random_fraction must be in \[0, 1\)"):
         dataclasses.replace(CONFIG, model_random_fraction=-0.1)
+
+
+GRID_CONFIG = dataclasses.replace(  # every field a grid may vary, changed
+    CONFIG, ppo=dataclasses.replace(CONFIG.ppo, learning_rate=1e-3, entropy_coef=0.01, init_std=1.0),
+    curiosity_lambda=3e3, model_warmup=1,
+)
+
+
+def test_a_grid_of_settings_and_seeds_trains_each_run_as_its_own_config_would(train_fns):
+    from domcur_jax.grid import grid_values, make_grid_train
+
+    configs, seeds, iterations = (CONFIG, GRID_CONFIG), (1, 2), CONFIG.model_warmup + 1
+    fields, init, step = make_grid_train(ENV, configs)
+    assert fields == ("ppo.learning_rate", "ppo.entropy_coef", "ppo.init_std", "curiosity_lambda", "model_warmup")
+    values = grid_values(configs, fields, len(seeds))
+    keys = jnp.stack([jax.random.PRNGKey(s) for _ in configs for s in seeds])  # config-major, as values
+    ts = init(keys, values)
+    for _ in range(iterations):
+        ts, metrics = step(ts, values)
+    alone = {CONFIG: train_fns, GRID_CONFIG: make_train(ENV, GRID_CONFIG)}
+    finals = []
+    for r, (config, seed) in enumerate((c, s) for c in configs for s in seeds):
+        single, history = run(alone[config], seed, iterations)
+        for x, y in zip(jax.tree.leaves(single), jax.tree.leaves(ts)):
+            np.testing.assert_allclose(x, y[r], rtol=2e-4, atol=2e-5)
+        assert float(metrics["model_loss"][r]) == pytest.approx(float(history[-1]["model_loss"]), rel=1e-3)
+        finals.append(single.policy.log_std)
+    assert not np.allclose(finals[0], finals[2])  # the two settings do train differently
+
+
+def test_a_grid_refuses_configs_that_differ_in_a_field_it_cannot_trace():
+    from domcur_jax.grid import varied_fields
+
+    with pytest.raises(ValueError, match="differ in num_envs, ppo.minibatches"):
+        varied_fields([CONFIG, dataclasses.replace(CONFIG, num_envs=32, ppo=dataclasses.replace(CONFIG.ppo, minibatches=8))])
+    assert varied_fields([CONFIG, dataclasses.replace(CONFIG, model_warmup=5)]) == ("model_warmup",)
