@@ -34,7 +34,9 @@ it ends (small JSON, figures and lean policy exports; never full checkpoints):
                  (``--variants FILE`` replaces both grids' files, ``--variant K`` keeps only its
                  K-th entry, for a file whose variants take a command each; ``--parallel-variants`` trains
                  each variant in its own process at the same time, each process given an equal
-                 share of the GPU's memory: at these sizes one process leaves the card mostly idle)
+                 share of the GPU's memory: at these sizes one process leaves the card mostly idle;
+                 ``--together`` trains every variant x seed in one vmapped train_step instead, for
+                 variants that differ only in settings domcur_jax.grid can trace)
   fetchslide_train_domain_curiosity, fetchslide_train_curiosity, fetchslide_train_task
                  the fetchslide gpu preset's policy of each learned collector, one step each
                  (seed 0; lean policy exports, the run's puck_paths.png; run directories under --work)
@@ -107,6 +109,7 @@ class Context:
     variants: Path | None = None  # the grids' variants file, instead of ``Sizes.grid_variants``
     parallel_variants: bool = False  # the grids: one seed_sweep process per variant, all at once
     variant: int | None = None  # the grids: only this entry of the variants file
+    together: bool = False  # the grids: every variant x seed in one vmapped train_step
 
     @property
     def findbox_runs(self) -> Path:
@@ -289,7 +292,8 @@ def grid(env_name: str):
 
     def step(out: Path, left: float, ctx: Context) -> None:
         variants = ctx.variants or REPO / "benchmarks" / "variants" / ctx.sizes.grid_variants.format(env=env_name)
-        sweep = python("-m", "benchmarks.seed_sweep", "--env", env_name, *ctx.sizes.grid, "--deterministic")
+        sweep = python("-m", "benchmarks.seed_sweep", "--env", env_name, *ctx.sizes.grid, "--deterministic",
+                       *(["--together"] if ctx.together else []))
         if ctx.variant is not None:
             variants = out / f"variant{ctx.variant}.json"
             variants.write_text(json.dumps([json.loads(ctx.variants.read_text())[ctx.variant]]))
@@ -303,12 +307,12 @@ def grid(env_name: str):
             one = out / f"variant{i}.json"
             one.write_text(json.dumps([entry]))
             commands.append([*sweep, "--variants", str(one), "--json", str(out / f"{env_name}_grid{i}.jsonl")])
-        run_together(commands, out, left - 20)
+        run_at_once(commands, out, left - 20)
 
     return step
 
 
-def run_together(commands: list[list[str]], out: Path, timeout: float) -> None:
+def run_at_once(commands: list[list[str]], out: Path, timeout: float) -> None:
     """``commands`` at once, each with its own log ``out/log<i>.txt`` and an equal share of the
     GPU's memory; each one's exit code (124 if still running after ``timeout``) into ``exit_codes``."""
     env = {**os.environ, "XLA_PYTHON_CLIENT_MEM_FRACTION": f"{0.9 / len(commands):.2f}"}
@@ -419,6 +423,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="findbox_grid / spots_grid: only the K-th entry (from 0) of the --variants file")
     p.add_argument("--parallel-variants", action="store_true",
                    help="findbox_grid / spots_grid: one process per variant, all at once")
+    p.add_argument("--together", action="store_true",
+                   help="findbox_grid / spots_grid: every variant x seed in one vmapped train_step "
+                        "(seed_sweep --together: variants differing only in traced settings)")
     p.add_argument("--smoke", action="store_true", help="the smallest sizes (a CPU check of the script)")
     p.add_argument("--work", type=Path, default=Path("runs/gpu-session"),
                    help="new folder for the run directories, which stay on the machine (default runs/gpu-session)")
@@ -429,12 +436,14 @@ def main(argv: list[str] | None = None) -> int:
         count = len(json.loads(args.variants.read_text()))
         if not 0 <= args.variant < count:
             p.error(f"--variant must be 0 .. {count - 1} for {args.variants} ({count} variants), got {args.variant}")
+    if args.together and args.parallel_variants:
+        p.error("--together trains the variants in one process, --parallel-variants in one each: choose one")
     if args.work.exists() and any(args.work.iterdir()):
         p.error(f"--work {args.work} exists and is not empty; choose a new folder")
     ctx = Context(sizes=SMOKE if args.smoke else GPU, work=args.work.resolve(),
                   policies=args.policies.resolve() if args.policies else None,
                   variants=args.variants.resolve() if args.variants else None,
-                  parallel_variants=args.parallel_variants, variant=args.variant)
+                  parallel_variants=args.parallel_variants, variant=args.variant, together=args.together)
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     started = time.time()

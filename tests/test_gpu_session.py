@@ -357,3 +357,21 @@ def test_a_grid_of_one_variant_sweeps_that_entry_alone(session, tmp_path, faked_
                           "--work", str(tmp_path / "work2")])
         assert exit_.value.code == 2 and "--variant" in capsys.readouterr().err
     assert len(commands) == 1 and not (tmp_path / "out2").exists()
+
+
+def test_together_hands_the_grid_to_one_seed_sweep_and_excludes_parallel_variants(session, tmp_path, faked_commands,
+                                                                                   capsys):
+    """--together: one seed_sweep command with --together over the whole file (commands
+    faked); with --parallel-variants it is refused before anything runs."""
+    variants = tmp_path / "v.json"
+    variants.write_text(json.dumps([["a", {}], ["b", {"ppo": {"learning_rate": 1e-4}}]]))
+    commands = faked_commands
+    assert session.main([str(tmp_path / "out"), "--smoke", "--steps", "findbox_grid", "--variants", str(variants),
+                         "--together", "--work", str(tmp_path / "work")]) == 0
+    (command,) = commands
+    assert "--together" in command and command[command.index("--variants") + 1] == str(variants)
+    with pytest.raises(SystemExit) as exit_:
+        session.main([str(tmp_path / "out2"), "--smoke", "--steps", "findbox_grid", "--variants", str(variants),
+                      "--together", "--parallel-variants", "--work", str(tmp_path / "work2")])
+    assert exit_.value.code == 2 and "choose one" in capsys.readouterr().err
+    assert len(commands) == 1 and not (tmp_path / "out2").exists()
