@@ -118,7 +118,7 @@ class Context:
 
 GPU = Sizes(
     expected_s={"findbox_train": 480, "findbox_repeat": 480, "findbox_eval": 480, "findbox_eval_second": 480, "findbox_identifier_data": 540, "peers": 420, "profile": 420,
-                "findbox_grid": 330, "spots_grid": 540, **dict.fromkeys(FETCHSLIDE_TRAIN_STEPS, 480), "fetchslide": 540, "spots": 480, "findbox_probe": 240,
+                "findbox_grid": 460, "spots_grid": 540, **dict.fromkeys(FETCHSLIDE_TRAIN_STEPS, 480), "fetchslide": 540, "spots": 480, "findbox_probe": 240,
                 "env_throughput": 280},  # on one H100 or H200
 
     seeds=("0", "1", "2", "3"),
