@@ -124,11 +124,10 @@ def test_every_variants_file_builds_on_its_environments_cpu_preset(path):
         assert isinstance(config, TrainConfig) and iterations > 0
 
 
-def _findbox_gpu_preset_with_ppo_learning_rate_3e_4():
-    """The findbox gpu preset as it was before findbox_seed_spread.json's grid chose a PPO
-    learning rate of 1e-4."""
-    gpu = presets.get("findbox", "gpu").train
-    return dataclasses.replace(gpu, ppo=dataclasses.replace(gpu.ppo, learning_rate=3e-4))
+def _findbox_preset_at_ppo_learning_rate_3e_4(name):
+    """The findbox preset ``name`` as it was before the learning-rate grids chose 1e-4."""
+    train = presets.get("findbox", name).train
+    return dataclasses.replace(train, ppo=dataclasses.replace(train.ppo, learning_rate=3e-4))
 
 
 def test_the_longer_findbox_grid_is_the_gpu_preset_it_became():
@@ -136,22 +135,24 @@ def test_the_longer_findbox_grid_is_the_gpu_preset_it_became():
     (name, overrides), = json.loads((VARIANT_FILES[0].parent / "findbox_gpu_longer.json").read_text())
     gpu = presets.get("findbox", "gpu")
     config, iterations = presets.with_overrides(presets.get("findbox", "cpu"), overrides)
-    assert config == _findbox_gpu_preset_with_ppo_learning_rate_3e_4()
+    assert config == _findbox_preset_at_ppo_learning_rate_3e_4("gpu")
     assert iterations == int(name.split(" iterations")[0].split()[-1]) == gpu.iterations
 
 
-def test_the_findbox_seed_spread_grid_changes_one_setting_each_and_its_first_became_the_gpu_preset():
-    """findbox_seed_spread.json changed one setting each of the gpu preset as it was (PPO
-    learning rate 3e-4); its first entry, the learning rate 1e-4, is the preset now."""
-    gpu = presets.get("findbox", "gpu")
-    was = _findbox_gpu_preset_with_ppo_learning_rate_3e_4()
+@pytest.mark.parametrize("file, preset_name", [("findbox_seed_spread.json", "gpu"),
+                                               ("findbox_cpu_learning_rate.json", "cpu")])
+def test_a_findbox_grid_changes_one_setting_each_and_its_first_became_the_preset(file, preset_name):
+    """The grids that chose the PPO learning rate 1e-4 changed one setting each of the preset
+    as it was (3e-4); the first entry of each is the preset now."""
+    preset = presets.get("findbox", preset_name)
+    was = _findbox_preset_at_ppo_learning_rate_3e_4(preset_name)
     changed, configs = [], []
-    for name, overrides in json.loads((VARIANT_FILES[0].parent / "findbox_seed_spread.json").read_text()):
+    for name, overrides in json.loads((VARIANT_FILES[0].parent / file).read_text()):
         config, iterations = presets.with_overrides(presets.get("findbox", "cpu"), overrides)
         mine, base = dotted_fields(config), dotted_fields(was)
         (field,) = [k for k in base if mine[k] != base[k]]
-        assert iterations == gpu.iterations and f"(was {base[field]:g})" in name, name
+        assert iterations == preset.iterations and f"(was {base[field]:g})" in name, name
         changed.append(field)
         configs.append(config)
     assert len(set(changed)) == len(changed)
-    assert configs[0] == gpu.train
+    assert configs[0] == preset.train

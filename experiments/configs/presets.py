@@ -130,6 +130,8 @@ def _findbox(name: str) -> Preset:
     # contact's prediction made touching the box a coin flip of +-1e6 (docs/tuning.md#findbox).
     model = ModelConfig(hidden=(128, 128), latent_size=8, learning_rate=1e-3, batch_pairs=32, prediction="mlp",
                         context="causal", causal_window=1, target="residual")
+    # A PPO learning rate of 1e-4 and 270 iterations: at 3e-4 policies settled on their first
+    # sweep and missed the boxes off it on some seeds (docs/tuning.md#findbox).
     common = dict(model=model, contact_cost_coef=FINDBOX_CONTACT_COST, control_cost_coef=1e-3,
                   random_action_std=2.5, policy_input="state_belief", model_warmup=20, model_epochs=8,
                   model_warmup_epochs=16, r_cur_min=0.0)
@@ -137,31 +139,27 @@ def _findbox(name: str) -> Preset:
         return Preset(
             "cpu",
             TrainConfig(num_envs=32, clip_ramp=20, buffer_episodes=4000,
-                        ppo=PPOConfig(minibatches=4, noise_exponent=1.0), **common),
-            iterations=180,
-            description="small CPU run (32 episodes x 180 iterations, ~15 min on 2 cores; the paper's "
+                        ppo=PPOConfig(minibatches=4, noise_exponent=1.0, learning_rate=1e-4), **common),
+            iterations=270,
+            description="small CPU run (32 episodes x 270 iterations, ~20 min on 2 cores; the paper's "
                         "scale needs a GPU)",
             env_overrides=FINDBOX_START,
             measured={
-                "cpu": "the box touched in 91 / 91 / 100 / 1 % of evaluation episodes, seeds 0-3 trained "
-                       "in pairs, and in 58 % by this command's seed 0 alone (2 cores, 2026-12-22; "
-                       "random actions touch it in about 10 %): it spreads widely over seeds",
+                "cpu": "the box touched in 100 % of evaluation episodes by seed 0, trained in a grid beside "
+                       "another setting (2 cores, 2026-12-22; random actions touch it in about 10 %); at "
+                       "the PPO learning rate 3e-4 seeds 0-3 gave 91 / 91 / 100 / 1 %",
             },
         )
     # The cpu preset x4 by the size rule (benchmarks/variants/findbox_gpu_rule.json): 4x the
-    # episodes, buffer and PPO minibatches (8 episodes each); 270 iterations, where 180 left
-    # seed 0 touching one side face of the box where it now touches two. 4x the minibatches is
-    # 4x the PPO steps per iteration: a third of the learning rate keeps every seed's policy
-    # from settling on its first sweep (docs/tuning.md#findbox).
-    cpu = _findbox("cpu").train
+    # episodes, buffer and PPO minibatches (8 episodes each), its 270 iterations and learning rate.
+    cpu = _findbox("cpu")
     return Preset(
         "gpu",
-        dataclasses.replace(cpu, num_envs=4 * cpu.num_envs, buffer_episodes=4 * cpu.buffer_episodes,
-                            ppo=dataclasses.replace(cpu.ppo, minibatches=4 * cpu.ppo.minibatches,
-                                                    learning_rate=1e-4),  # the cpu preset's 3e-4 / 3
+        dataclasses.replace(cpu.train, num_envs=4 * cpu.train.num_envs, buffer_episodes=4 * cpu.train.buffer_episodes,
+                            ppo=dataclasses.replace(cpu.train.ppo, minibatches=4 * cpu.train.ppo.minibatches),
                             model=dataclasses.replace(model, max_steps_per_pass=None)),
-        iterations=270,
-        description="GPU run: the cpu preset x4 (128 parallel episodes x 270 iterations, PPO learning rate / 3)",
+        iterations=cpu.iterations,
+        description="GPU run: the cpu preset x4 (128 parallel episodes x 270 iterations)",
         env_overrides=FINDBOX_START,
         measured={
             "gpu": "the box touched in 100 / 99 / 100 / 99 % of evaluation episodes, seeds 0-3 in one "
