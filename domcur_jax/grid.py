@@ -26,7 +26,7 @@ TRACED_FIELDS = ("ppo.learning_rate", "ppo.entropy_coef", "ppo.init_std", "curio
 
 def varied_fields(configs: Sequence[TrainConfig]) -> tuple[str, ...]:
     """The dotted fields in which ``configs`` differ, in TRACED_FIELDS order; ValueError
-    naming the first differing field that a grid cannot vary."""
+    naming every differing field that a grid cannot vary."""
     if not configs:
         raise ValueError("a grid needs at least one config")
     first = dotted_fields(configs[0])
