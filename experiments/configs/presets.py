@@ -145,9 +145,10 @@ def _findbox(name: str) -> Preset:
                         "scale needs a GPU)",
             env_overrides=FINDBOX_START,
             measured={
-                "cpu": "the box touched in 100 % of evaluation episodes by seed 0, trained in a grid beside "
-                       "another setting (2 cores, 2026-12-22; random actions touch it in about 10 %); at "
-                       "the PPO learning rate 3e-4 seeds 0-3 gave 91 / 91 / 100 / 1 %",
+                "cpu": "the box touched in 86 % of evaluation episodes by this command's seed 0 (one side "
+                       "face per episode, mostly), and in 100 % by seed 0 trained in a grid beside another "
+                       "setting (2 cores, 2026-12-22; random actions touch it in about 10 %); at the PPO "
+                       "learning rate 3e-4 this command's seed 0 touched it in 58 %",
             },
         )
     # The cpu preset x4 by the size rule (benchmarks/variants/findbox_gpu_rule.json): 4x the
