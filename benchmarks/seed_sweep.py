@@ -116,7 +116,7 @@ def sweep(env, args, group: list, seeds: range) -> None:
                 "r_cur": [float(x) for x in metrics["r_cur"]],
                 "model_loss": [float(x) for x in metrics["model_loss"]],
             })
-            print(progress[-1], flush=True)
+            print(", ".join(name for name, _, _ in group), progress[-1], flush=True)
     train_seconds = time.time() - t0
     eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(seed_keys(seeds))
     for v, (name, config, _) in enumerate(group):
@@ -136,6 +136,7 @@ def sweep(env, args, group: list, seeds: range) -> None:
                                  for entry in progress],
                     "summaries": summaries,
                 }) + "\n")
+
 
 if __name__ == "__main__":
     main()

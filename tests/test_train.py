@@ -10,6 +10,7 @@ import envs
 from domcur_jax.ppo import PPOConfig
 from domcur_jax.collect import make_collect
 from domcur_jax.config import ModelConfig, TrainConfig
+from domcur_jax.grid import grid_values, make_grid_train, varied_fields
 from domcur_jax.train import make_train
 
 ENV = envs.make("spots", episode_length=20)
@@ -322,8 +323,6 @@ GRID_CONFIG = dataclasses.replace(  # every field a grid may vary, changed
 
 
 def test_a_grid_of_settings_and_seeds_trains_each_run_as_its_own_config_would(train_fns):
-    from domcur_jax.grid import grid_values, make_grid_train
-
     configs, seeds, iterations = (CONFIG, GRID_CONFIG), (1, 2), CONFIG.model_warmup + 1
     fields, init, step = make_grid_train(ENV, configs)
     assert fields == ("ppo.learning_rate", "ppo.entropy_coef", "ppo.init_std", "curiosity_lambda", "model_warmup")
@@ -344,8 +343,6 @@ def test_a_grid_of_settings_and_seeds_trains_each_run_as_its_own_config_would(tr
 
 
 def test_a_grid_refuses_configs_that_differ_in_a_field_it_cannot_trace():
-    from domcur_jax.grid import varied_fields
-
     with pytest.raises(ValueError, match="differ in num_envs, ppo.minibatches"):
         varied_fields([CONFIG, dataclasses.replace(CONFIG, num_envs=32, ppo=dataclasses.replace(CONFIG.ppo, minibatches=8))])
     assert varied_fields([CONFIG, dataclasses.replace(CONFIG, model_warmup=5)]) == ("model_warmup",)
