@@ -20,8 +20,8 @@ keeps what it did. ``--iterations`` sets every variant's run length (a quick che
 grid); ``--deterministic`` turns on XLA:GPU's deterministic operations, as
 ``experiments.run --deterministic`` does, so that a grid repeats exactly. ``--together``
 trains every variant x seed in one vmapped train_step (``domcur_jax.grid``: the variants
-may differ only in the settings it can trace, such as learning rates and the warm-up), so
-a whole grid takes one compile and one call's time on a GPU.
+may differ only in the settings it can trace, such as learning rates and the warm-up): one
+compile for the whole grid. How its time compares with one variant's on a GPU is not yet measured.
 """
 from __future__ import annotations
 
